@@ -1,0 +1,50 @@
+cmake_minimum_required(VERSION 3.0.2)
+project(usv_docking)
+
+find_package(catkin REQUIRED COMPONENTS
+  message_generation
+  std_msgs
+  geometry_msgs
+)
+
+# Installs src/usv_docking through setup.py (package_dir={'': 'src'}).
+catkin_python_setup()
+
+add_message_files(
+  FILES
+  DockPoseEstimate.msg
+  ThrustCommand.msg
+  DockingState.msg
+)
+
+generate_messages(
+  DEPENDENCIES
+  std_msgs
+  geometry_msgs
+)
+
+catkin_package(
+  CATKIN_DEPENDS message_runtime std_msgs geometry_msgs
+)
+
+# Every executable in scripts/ (thin nodes and CLIs that call the library).
+file(GLOB USV_DOCKING_SCRIPTS RELATIVE ${PROJECT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/scripts/*)
+catkin_install_python(
+  PROGRAMS ${USV_DOCKING_SCRIPTS}
+  DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION}
+)
+
+install(DIRECTORY launch config models msg
+  DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}
+)
+
+if(CATKIN_ENABLE_TESTING)
+  find_package(rostest REQUIRED)
+  # Integration tests: one add_rostest per .test file.
+  file(GLOB USV_DOCKING_ROSTESTS RELATIVE ${PROJECT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/test/rostest/*.test)
+  foreach(t ${USV_DOCKING_ROSTESTS})
+    add_rostest(${t})
+  endforeach()
+  # Library tests (plain pytest-style functions; nosetests collects them too).
+  catkin_add_nosetests(test/unit)
+endif()
