@@ -81,17 +81,17 @@ class Pose2D(NamedTuple):
     yaw: float
 
     @classmethod
-    def make(cls, x: float, y: float, yaw: float) -> "Pose2D":
+    def make(cls, x: float, y: float, yaw: float) -> Pose2D:
         """Validated constructor: rejects NaN/inf, wraps yaw."""
         x, y, yaw = float(x), float(y), float(yaw)
         check_finite("pose", x, y, yaw)
         return cls(x, y, wrap_angle(yaw))
 
     @classmethod
-    def identity(cls) -> "Pose2D":
+    def identity(cls) -> Pose2D:
         return cls(0.0, 0.0, 0.0)
 
-    def compose(self, other: "Pose2D") -> "Pose2D":
+    def compose(self, other: Pose2D) -> Pose2D:
         """``self * other``: ``other`` expressed in the parent frame of ``self``."""
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         return Pose2D.make(
@@ -100,7 +100,7 @@ class Pose2D(NamedTuple):
             self.yaw + other.yaw,
         )
 
-    def inverse(self) -> "Pose2D":
+    def inverse(self) -> Pose2D:
         """The inverse transform: ``p.compose(p.inverse())`` is the identity."""
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         return Pose2D.make(-c * self.x - s * self.y, s * self.x - c * self.y, -self.yaw)
@@ -120,7 +120,7 @@ class Pose2D(NamedTuple):
         return np.array([[c, -s, self.x], [s, c, self.y], [0.0, 0.0, 1.0]])
 
     @classmethod
-    def from_matrix(cls, m: np.ndarray) -> "Pose2D":
+    def from_matrix(cls, m: np.ndarray) -> Pose2D:
         m = np.asarray(m, dtype=float)
         if m.shape != (3, 3):
             raise GeometryError("SE(2) matrix must be 3x3, got %s" % (m.shape,))
@@ -190,24 +190,24 @@ class Transform3D:
         self.t = t
 
     @classmethod
-    def identity(cls) -> "Transform3D":
+    def identity(cls) -> Transform3D:
         return cls(np.eye(3), np.zeros(3))
 
     @classmethod
-    def from_quaternion(cls, translation: Sequence[float], q: Sequence[float]) -> "Transform3D":
+    def from_quaternion(cls, translation: Sequence[float], q: Sequence[float]) -> Transform3D:
         """From a translation (x, y, z) [m] and a unit quaternion (x, y, z, w)."""
         tx, ty, tz = (float(v) for v in translation)
         check_finite("translation", tx, ty, tz)
         return cls(_rotation_from_quaternion(*(float(v) for v in q)), (tx, ty, tz))
 
     @classmethod
-    def from_pose2d(cls, p: Pose2D, z: float = 0.0) -> "Transform3D":
+    def from_pose2d(cls, p: Pose2D, z: float = 0.0) -> Transform3D:
         return cls.from_quaternion((p.x, p.y, z), quaternion_from_yaw(p.yaw))
 
-    def compose(self, other: "Transform3D") -> "Transform3D":
+    def compose(self, other: Transform3D) -> Transform3D:
         return Transform3D(self.R @ other.R, self.R @ other.t + self.t)
 
-    def inverse(self) -> "Transform3D":
+    def inverse(self) -> Transform3D:
         Rt = self.R.T
         return Transform3D(Rt, -Rt @ self.t)
 

@@ -1,0 +1,75 @@
+# usv_docking — every command a user types goes through here or the README.
+#
+#   make test    install what is missing, build, run every test, print a summary
+#   make setup   only the install/build part of `make test`
+#
+# The install steps are stamp files: a second `make test` installs nothing.
+
+SHELL := /bin/bash
+ROOT := $(abspath .)
+BUILD := $(ROOT)/build
+# A dot directory: roslib walks package trees (following links) but skips
+# hidden directories, so the link back to this checkout does not loop.
+WS := $(BUILD)/.ws
+VENV := $(ROOT)/.venv
+VENV38 := $(ROOT)/.venv38
+PY38 ?= $(firstword $(wildcard $(HOME)/.pyenv/versions/3.8*/bin/python3.8) $(shell command -v python3.8 2>/dev/null))
+# catkin must see Debian's python3 (not a pyenv shim) first on PATH.
+SYS_PATH := /usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
+PIP := $(VENV)/bin/pip --disable-pip-version-check -q
+
+.PHONY: all setup test lint clean distclean help
+
+all: test
+
+help:
+	@sed -n '2,7p' Makefile
+
+setup: $(BUILD)/.apt.stamp $(VENV)/.stamp $(VENV38)/.stamp $(WS)/.stamp
+
+$(BUILD)/.apt.stamp: tools/apt-packages.txt tools/ensure_apt.sh
+	@mkdir -p $(BUILD)
+	tools/ensure_apt.sh
+	@touch $@
+
+$(VENV)/.stamp: requirements/dev.txt requirements/constraints.txt $(BUILD)/.apt.stamp
+	@echo "setup: virtual environment $(VENV) (Debian python3, system site packages)"
+	@test -x $(VENV)/bin/python || /usr/bin/python3 -m venv --system-site-packages $(VENV)
+	$(PIP) install -c requirements/constraints.txt -r requirements/dev.txt
+	@# imgaug 0.4.0's metadata wants opencv-python (non-headless), which clashes with cv2.
+	$(PIP) install --no-deps imgaug==0.4.0
+	$(VENV)/bin/python -c "import numpy, cv2, torch, imgaug, rospy, cv_bridge; assert numpy.__version__ == '1.23.5', numpy.__version__"
+	@touch $@
+
+# Python 3.8 (the boat's interpreter) for the compatibility check; optional
+# where no 3.8 exists, in which case the check reports itself as skipped.
+$(VENV38)/.stamp: requirements/py38.txt
+	@if [ -n "$(PY38)" ]; then \
+	  echo "setup: Python 3.8 environment $(VENV38) from $(PY38)"; \
+	  test -x $(VENV38)/bin/python || $(PY38) -m venv $(VENV38); \
+	  $(VENV38)/bin/pip --disable-pip-version-check -q install -r requirements/py38.txt; \
+	else echo "setup: no python3.8 found: the Python 3.8 check will be skipped"; fi
+	@mkdir -p $(VENV38) && touch $@
+
+# The catkin workspace: build/ws/src/usv_docking -> this checkout.
+$(WS)/.stamp: $(VENV)/.stamp package.xml CMakeLists.txt setup.py $(wildcard msg/*.msg) $(wildcard scripts/*) $(wildcard test/rostest/*.test)
+	@mkdir -p $(WS)/src
+	@ln -sfn $(ROOT) $(WS)/src/usv_docking
+	cd $(WS) && PATH=$(SYS_PATH) catkin_make -DPYTHON_EXECUTABLE=$(VENV)/bin/python3 -DCATKIN_ENABLE_TESTING=ON > $(BUILD)/catkin_make.log 2>&1 \
+	  || { tail -40 $(BUILD)/catkin_make.log; exit 1; }
+	@echo "setup: catkin workspace built in $(WS) (log: build/catkin_make.log)"
+	@touch $@
+
+# Everything: lint, the Python 3.8 check, library pytest, rostest — one pytest
+# session, so the last line is its "N passed, N failed" summary.
+test: setup
+	tools/run_tests.sh $(TEST_ARGS)
+
+lint: $(VENV)/.stamp
+	$(VENV)/bin/ruff check .
+
+clean:
+	rm -rf $(WS)/build $(WS)/devel $(WS)/.stamp
+
+distclean:
+	rm -rf $(BUILD) $(VENV) $(VENV38)

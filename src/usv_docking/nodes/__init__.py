@@ -1,0 +1,1 @@
+"""ROS glue for the executables in scripts/ (these modules may import rospy)."""

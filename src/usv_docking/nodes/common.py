@@ -1,0 +1,40 @@
+"""Helpers every node shares: parameters read once and validated, clean fatal exits."""
+
+from __future__ import annotations
+
+import sys
+
+import rospy
+
+
+class ConfigError(ValueError):
+    """A node's configuration cannot be used; the node logs it once and exits non-zero."""
+
+
+def param(name: str, default=None, kind=None):
+    """Read private parameter ``~name`` once; ``kind`` (e.g. float) converts and validates it."""
+    value = rospy.get_param("~" + name, default)
+    if value is None:
+        raise ConfigError("missing required parameter ~%s" % name)
+    if kind is not None:
+        try:
+            value = kind(value)
+        except (TypeError, ValueError) as e:
+            raise ConfigError("parameter ~%s=%r is not a valid %s" % (name, value, kind.__name__)) from e
+    return value
+
+
+def run_node(name: str, build, anonymous: bool = False) -> None:
+    """Init the node, call ``build()`` (which wires it), spin; configuration errors exit 1.
+
+    ``build`` reads its parameters and raises :class:`ConfigError` (or a
+    library's ValueError subclass) on bad configuration: the node logs one
+    clear error and exits non-zero rather than respawning into a crash loop.
+    """
+    rospy.init_node(name, anonymous=anonymous)
+    try:
+        build()
+    except ValueError as e:  # ConfigError and the libraries' configuration errors
+        rospy.logfatal("%s: %s", rospy.get_name(), e)
+        sys.exit(1)
+    rospy.spin()
