@@ -45,6 +45,15 @@ if(CATKIN_ENABLE_TESTING)
   foreach(t ${USV_DOCKING_ROSTESTS})
     add_rostest(${t})
   endforeach()
-  # Library tests (plain pytest-style functions; nosetests collects them too).
-  catkin_add_nosetests(test/unit)
+  # Library tests are pytest (fixtures, parametrize, hypothesis), which nose
+  # cannot run: register them with catkin's own test-target helper so
+  # `catkin_make run_tests` / `catkin test` run them and collect the XML.
+  execute_process(COMMAND ${PYTHON_EXECUTABLE} -c "import pytest" RESULT_VARIABLE USV_DOCKING_NO_PYTEST OUTPUT_QUIET ERROR_QUIET)
+  if(USV_DOCKING_NO_PYTEST EQUAL 0)
+    catkin_run_tests_target("pytest" "unit" "pytest-unit.xml"
+      COMMAND "${PYTHON_EXECUTABLE} -m pytest ${PROJECT_SOURCE_DIR}/test/unit --junitxml=${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/pytest-unit.xml"
+      WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+  else()
+    message(WARNING "usv_docking: pytest not importable by ${PYTHON_EXECUTABLE}; library tests not registered (apt install python3-pytest)")
+  endif()
 endif()
