@@ -8,9 +8,11 @@
 SHELL := /bin/bash
 ROOT := $(abspath .)
 BUILD := $(ROOT)/build
-# A dot directory: roslib walks package trees (following links) but skips
-# hidden directories, so the link back to this checkout does not loop.
-WS := $(BUILD)/.ws
+WS := $(BUILD)/ws
+# The workspace's package folder holds one link per top-level entry of this
+# checkout except build/: a single link to the checkout itself would put the
+# workspace inside its own package and loop every tree walk (roslib, rosrun).
+PKG_ENTRIES := $(filter-out build,$(notdir $(wildcard $(ROOT)/*)))
 VENV := $(ROOT)/.venv
 VENV38 := $(ROOT)/.venv38
 PY38 ?= $(firstword $(wildcard $(HOME)/.pyenv/versions/3.8*/bin/python3.8) $(shell command -v python3.8 2>/dev/null))
@@ -18,7 +20,7 @@ PY38 ?= $(firstword $(wildcard $(HOME)/.pyenv/versions/3.8*/bin/python3.8) $(she
 SYS_PATH := /usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 PIP := $(VENV)/bin/pip --disable-pip-version-check -q
 
-.PHONY: all setup test lint clean distclean help
+.PHONY: all setup links test lint clean distclean help
 
 all: test
 
@@ -53,16 +55,21 @@ $(VENV38)/.stamp: requirements/py38.txt
 
 # The catkin workspace: build/ws/src/usv_docking -> this checkout.
 $(WS)/.stamp: $(VENV)/.stamp package.xml CMakeLists.txt setup.py $(wildcard msg/*.msg) $(wildcard scripts/*) $(wildcard test/rostest/*.test)
-	@mkdir -p $(WS)/src
-	@ln -sfn $(ROOT) $(WS)/src/usv_docking
+	@$(MAKE) --no-print-directory links
 	cd $(WS) && PATH=$(SYS_PATH) catkin_make -DPYTHON_EXECUTABLE=$(VENV)/bin/python3 -DCATKIN_ENABLE_TESTING=ON > $(BUILD)/catkin_make.log 2>&1 \
 	  || { tail -40 $(BUILD)/catkin_make.log; exit 1; }
 	@echo "setup: catkin workspace built in $(WS) (log: build/catkin_make.log)"
 	@touch $@
 
+links:
+	@if [ -L $(WS)/src/usv_docking ]; then rm $(WS)/src/usv_docking; fi
+	@mkdir -p $(WS)/src/usv_docking
+	@for f in $(PKG_ENTRIES); do ln -sfn $(ROOT)/$$f $(WS)/src/usv_docking/$$f; done
+	@find $(WS)/src/usv_docking -maxdepth 1 -xtype l -delete
+
 # Everything: lint, the Python 3.8 check, library pytest, rostest — one pytest
 # session, so the last line is its "N passed, N failed" summary.
-test: setup
+test: setup links
 	tools/run_tests.sh $(TEST_ARGS)
 
 lint: $(VENV)/.stamp

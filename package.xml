@@ -49,7 +49,7 @@
   <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-matplotlib</exec_depend>
   <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-pandas</exec_depend>
   <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-pytorch-pip</exec_depend>
-  <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-imgaug-pip</exec_depend>
+  <!-- imgaug 0.4.0 (offline augmentation only) has no rosdep key: pip install it as the README says. -->
 
   <test_depend>rostest</test_depend>
   <test_depend condition="$ROS_PYTHON_VERSION == 3">python3-pytest</test_depend>

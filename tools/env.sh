@@ -3,9 +3,9 @@
 # space, and keeps ROS on loopback (ROS 1 has no authentication).
 _usv_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 export PATH="$_usv_root/.venv/bin:/usr/bin:/bin:$PATH"
-if [ -f "$_usv_root/build/.ws/devel/setup.bash" ]; then
+if [ -f "$_usv_root/build/ws/devel/setup.bash" ]; then
   # shellcheck disable=SC1091
-  source "$_usv_root/build/.ws/devel/setup.bash"
+  source "$_usv_root/build/ws/devel/setup.bash"
 fi
 # Keep the venv ahead of whatever setup.bash prepended.
 export PATH="$_usv_root/.venv/bin:$PATH"

@@ -1,0 +1,32 @@
+"""Nodes refuse bad configuration with one clear message and a non-zero exit (no crash loop)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+sys.path.insert(0, __import__("os").path.dirname(__file__))
+from rosmaster import rosmaster  # noqa: E402
+
+CASES = [
+    ("remembered_dock_node", ["_dock_source:=gps"], "dock source must be one of"),
+    ("remembered_dock_node", ["_dock_source:=param", "_dock_pose:=[1.0, 2.0]"], "~dock_pose must be [x, y, yaw]"),
+    ("remembered_dock_node", ["_rate:=-3"], "~rate must be >= 0"),
+]
+
+
+@pytest.fixture(scope="module")
+def master_env():
+    with rosmaster() as env:
+        yield env
+
+
+@pytest.mark.parametrize("node,args,message", CASES, ids=[c[2] for c in CASES])
+def test_bad_configuration_exits_nonzero_with_message(master_env, node, args, message):
+    name = "bad_config_%d" % CASES.index((node, args, message))  # fresh private params per case
+    r = subprocess.run(["rosrun", "usv_docking", node, "__name:=" + name] + args, env=master_env, stdout=subprocess.PIPE,
+                       stderr=subprocess.STDOUT, text=True, timeout=60)
+    assert r.returncode == 1, r.stdout
+    assert message in r.stdout, r.stdout
