@@ -1,0 +1,150 @@
+"""Mixer: the paper's equations by hand for alpha = 0.35, beta = 0.5, PWM mapping, CLIP and saturation."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from usv_docking.control.mixer import (
+    ControlConfigError,
+    ControlInputError,
+    Mixer,
+    MixerConfig,
+    effort_to_pwm,
+    pwm_to_effort,
+    saturate_efforts,
+    thrust_to_velocity,
+    velocity_to_thrust,
+)
+
+pytestmark = pytest.mark.py38
+
+ALPHA, BETA = 0.35, 0.5
+
+
+def test_paper_inverse_kinematics_by_hand():
+    # T_r = (beta v + alpha omega) / (2 alpha beta) = (0.175 + 0.0875) / 0.35 = 0.75
+    # T_l = (beta v - alpha omega) / (2 alpha beta) = (0.175 - 0.0875) / 0.35 = 0.25
+    t = velocity_to_thrust(0.35, 0.25, ALPHA, BETA)
+    assert t.right == pytest.approx(0.75)
+    assert t.left == pytest.approx(0.25)
+    # Forward model: v = alpha (T_r + T_l) = 0.35, omega = beta (T_r - T_l) = 0.25
+    v, w = thrust_to_velocity(left=0.25, right=0.75, alpha=ALPHA, beta=BETA)
+    assert (v, w) == (pytest.approx(0.35), pytest.approx(0.25))
+    # Pure surge: equal thrusts; pure yaw (counter-clockwise, REP-103): right forward, left astern.
+    assert velocity_to_thrust(0.35, 0.0, ALPHA, BETA) == (pytest.approx(0.5), pytest.approx(0.5))
+    spin = velocity_to_thrust(0.0, 0.25, ALPHA, BETA)
+    assert spin.right == pytest.approx(0.25) and spin.left == pytest.approx(-0.25)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-5, 5), st.floats(-5, 5), st.floats(0.05, 5), st.floats(0.05, 5))
+def test_forward_inverts_inverse(v, w, alpha, beta):
+    t = velocity_to_thrust(v, w, alpha, beta)
+    v2, w2 = thrust_to_velocity(t.left, t.right, alpha, beta)
+    assert v2 == pytest.approx(v, abs=1e-9)
+    assert w2 == pytest.approx(w, abs=1e-9)
+
+
+def test_effort_to_pwm_mapping_and_clip():
+    cfg = MixerConfig(ALPHA, BETA, pwm_neutral=1500, pwm_forward_span=400, pwm_reverse_span=300,
+                      pwm_min=1100, pwm_max=1900)
+    assert effort_to_pwm(0.0, cfg) == 1500
+    assert effort_to_pwm(0.5, cfg) == 1700
+    assert effort_to_pwm(-0.5, cfg) == 1350  # reverse span 300
+    assert effort_to_pwm(1.0, cfg) == 1900
+    assert effort_to_pwm(-1.0, cfg) == 1200
+    assert effort_to_pwm(3.0, cfg) == 1900  # efforts beyond +-1 are clipped first
+    # Rounding is half away from neutral, symmetric: 0.00125 * 400 = 0.5 us
+    assert effort_to_pwm(0.00125, cfg) == 1501
+    sym = MixerConfig(ALPHA, BETA)
+    assert effort_to_pwm(-0.00125, sym) == 1499
+    # CLIP: a PWM range narrower than the spans bounds the output.
+    narrow = MixerConfig(ALPHA, BETA, pwm_min=1300, pwm_max=1750)
+    assert effort_to_pwm(1.0, narrow) == 1750
+    assert effort_to_pwm(-1.0, narrow) == 1300
+    assert pwm_to_effort(1700, cfg) == pytest.approx(0.5)
+    assert pwm_to_effort(1350, cfg) == pytest.approx(-0.5)
+    with pytest.raises(ControlInputError):
+        effort_to_pwm(math.nan, cfg)
+
+
+def test_mixer_hand_values_to_pwm():
+    mix = Mixer(MixerConfig(ALPHA, BETA)).mix(0.35, 0.25)
+    assert (mix.effort_left, mix.effort_right) == (pytest.approx(0.25), pytest.approx(0.75))
+    assert (mix.pwm_left, mix.pwm_right) == (1600, 1800)
+    assert not mix.saturated
+    # Turning left (omega > 0) always puts more on the right thruster.
+    left_turn = Mixer(MixerConfig(ALPHA, BETA)).mix(0.2, 0.3)
+    assert left_turn.pwm_right > left_turn.pwm_left
+
+
+def test_saturation_policies_by_hand():
+    # v = 0.7, omega = 0.5: T_r = (0.35 + 0.175)/0.35 = 1.5, T_l = (0.35 - 0.175)/0.35 = 0.5
+    raw = velocity_to_thrust(0.7, 0.5, ALPHA, BETA)
+    assert (raw.left, raw.right) == (pytest.approx(0.5), pytest.approx(1.5))
+
+    keep_yaw, sat = saturate_efforts(raw.left, raw.right, "preserve_yaw")
+    assert sat
+    assert (keep_yaw.left, keep_yaw.right) == (pytest.approx(0.0), pytest.approx(1.0))
+    v, w = thrust_to_velocity(keep_yaw.left, keep_yaw.right, ALPHA, BETA)
+    assert w == pytest.approx(0.5)  # the whole yaw demand survives
+    assert v == pytest.approx(0.35)  # the surge gives
+
+    scaled, _ = saturate_efforts(raw.left, raw.right, "scale")
+    assert (scaled.left, scaled.right) == (pytest.approx(1 / 3), pytest.approx(1.0))
+    v, w = thrust_to_velocity(scaled.left, scaled.right, ALPHA, BETA)
+    assert v / w == pytest.approx(0.7 / 0.5)  # the curvature survives
+
+    clipped, _ = saturate_efforts(raw.left, raw.right, "clip")
+    assert (clipped.left, clipped.right) == (pytest.approx(0.5), pytest.approx(1.0))
+
+    # A yaw demand beyond full differential: even preserve_yaw must cap it.
+    spin, _ = saturate_efforts(-2.0, 2.0, "preserve_yaw")
+    assert (spin.left, spin.right) == (-1.0, 1.0)
+    same, sat = saturate_efforts(0.3, -0.9, "preserve_yaw")
+    assert not sat and (same.left, same.right) == (0.3, -0.9)
+    with pytest.raises(ControlConfigError):
+        saturate_efforts(2.0, 2.0, "no such policy")
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(-3, 3), st.floats(-5, 5), st.sampled_from(["preserve_yaw", "scale", "clip"]))
+def test_mix_always_within_limits(v, w, policy):
+    cfg = MixerConfig(ALPHA, BETA, pwm_min=1150, pwm_max=1850, saturation=policy)
+    out = Mixer(cfg).mix(v, w)
+    assert -1.0 <= out.effort_left <= 1.0 and -1.0 <= out.effort_right <= 1.0
+    assert 1150 <= out.pwm_left <= 1850 and 1150 <= out.pwm_right <= 1850
+    if policy == "preserve_yaw" and abs(w) <= BETA:
+        # Any yaw demand the thrusters can give at all is given in full.
+        _, w_out = thrust_to_velocity(out.effort_left, out.effort_right, ALPHA, BETA)
+        assert w_out == pytest.approx(w, abs=1e-9)
+    if w > 1e-6:
+        assert out.effort_right >= out.effort_left
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"alpha": 0.0, "beta": 0.5}, {"alpha": 0.3, "beta": -1.0}, {"alpha": math.nan, "beta": 0.5},
+    {"alpha": 0.3, "beta": 0.5, "pwm_min": 1600},
+    {"alpha": 0.3, "beta": 0.5, "pwm_max": 1400},
+    {"alpha": 0.3, "beta": 0.5, "pwm_forward_span": 0},
+    {"alpha": 0.3, "beta": 0.5, "saturation": "bogus"},
+])
+def test_bad_mixer_config_rejected(kwargs):
+    with pytest.raises(ControlConfigError):
+        MixerConfig(**kwargs)
+
+
+def test_non_finite_demand_rejected_and_neutral():
+    m = Mixer(MixerConfig(ALPHA, BETA))
+    with pytest.raises(ControlInputError):
+        m.mix(math.nan, 0.0)
+    with pytest.raises(ControlInputError):
+        m.from_efforts(0.0, math.inf)
+    n = m.neutral()
+    assert (n.pwm_left, n.pwm_right, n.effort_left, n.effort_right) == (1500, 1500, 0.0, 0.0)
+    direct = m.from_efforts(0.5, -0.5)
+    assert (direct.pwm_left, direct.pwm_right) == (1700, 1300)
