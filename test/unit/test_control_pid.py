@@ -225,3 +225,13 @@ def test_pid_param_specs_and_gains():
     assert (gains.kp, gains.ki, gains.kd, gains.output_min, gains.output_max) == (2.0, 0.0, 0.1, -0.6, 0.6)
     with pytest.raises(ControlConfigError):
         validate_params(specs, {"yaw_kp": 11.0})
+
+
+def test_denormal_step_does_not_poison_the_derivative():
+    # Found by hypothesis: a dt of 2e-313 s made dy/dt infinite and the output NaN.
+    pid = Pid(PidGains(kp=0.0, ki=0.0, kd=1.0, output_min=-3.0, output_max=2.0, derivative_tau=0.05))
+    t = 0.0
+    for sp, meas, dt in [(0.0, 0.0, 0.0), (0.0, 1.0, 2.2250738585e-313), (0.0, 0.0, 0.5)]:
+        t += dt
+        out = pid.update(sp, meas, t)
+        assert math.isfinite(out) and -3.0 <= out <= 2.0

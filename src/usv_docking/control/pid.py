@@ -46,6 +46,10 @@ __all__ = [
 ]
 
 
+#: Below this step [s] the derivative is held rather than recomputed.
+_MIN_DERIVATIVE_DT = 1e-9
+
+
 class ControlError(Exception):
     """Base class of every error raised by :mod:`usv_docking.control`."""
 
@@ -364,7 +368,9 @@ class Pid:
 
         if first:
             d = 0.0
-        elif dt == 0.0:
+        elif dt < _MIN_DERIVATIVE_DT:
+            # dt == 0, or so small (a denormal from float stamps) that dy/dt
+            # would overflow to inf and poison the filter with NaN.
             d = self._d
         else:
             if rate is not None:
