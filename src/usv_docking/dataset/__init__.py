@@ -1,0 +1,74 @@
+"""Auto-labeled docking datasets: label maths and filters, the on-disk format, and offline tools.
+
+Light modules only are imported here (numpy and PyYAML, no rospy, cv2 or
+torch), so the data_logger node can ``from usv_docking.dataset import ...``:
+
+* :mod:`~usv_docking.dataset.labels`: ``dT = (W_T_B)^-1 * W_T_D`` and the pair filters (:class:`PairLabeler`);
+* :mod:`~usv_docking.dataset.store`: scene folders on disk (:class:`SceneWriter`, :func:`load_dataset`);
+* :mod:`~usv_docking.dataset.stats`: counts and distance / speed distributions.
+
+Heavier modules are imported explicitly: :mod:`~usv_docking.dataset.torch_dataset`
+(torch, cv2) and :mod:`~usv_docking.dataset.augment` (imgaug, cv2).
+"""
+
+from __future__ import annotations
+
+from usv_docking.dataset.labels import (
+    REASONS,
+    FilterCounters,
+    LabelerConfig,
+    LabelError,
+    LabelResult,
+    MotionGate,
+    OdometrySample,
+    PairLabel,
+    PairLabeler,
+    dock_pose_from_odometry,
+    label_pair,
+    stamp_to_ns,
+)
+from usv_docking.dataset.store import (
+    COLUMNS,
+    DatasetError,
+    DatasetIssue,
+    LabelRecord,
+    LoadedDataset,
+    RepairReport,
+    Scene,
+    SceneMeta,
+    SceneWriter,
+    find_scenes,
+    load_dataset,
+    load_scene,
+    next_scene_dir,
+    repair_scene,
+)
+
+__all__ = [
+    "REASONS",
+    "FilterCounters",
+    "LabelerConfig",
+    "LabelError",
+    "LabelResult",
+    "MotionGate",
+    "OdometrySample",
+    "PairLabel",
+    "PairLabeler",
+    "dock_pose_from_odometry",
+    "label_pair",
+    "stamp_to_ns",
+    "COLUMNS",
+    "DatasetError",
+    "DatasetIssue",
+    "LabelRecord",
+    "LoadedDataset",
+    "RepairReport",
+    "Scene",
+    "SceneMeta",
+    "SceneWriter",
+    "find_scenes",
+    "load_dataset",
+    "load_scene",
+    "next_scene_dir",
+    "repair_scene",
+]
