@@ -3,6 +3,7 @@ project(usv_docking)
 
 find_package(catkin REQUIRED COMPONENTS
   message_generation
+  dynamic_reconfigure
   std_msgs
   geometry_msgs
 )
@@ -17,6 +18,17 @@ add_message_files(
   DockingState.msg
 )
 
+add_service_files(
+  FILES
+  SetMode.srv
+)
+
+# Live tuning of the controller (rqt_reconfigure); the .cfg reads the
+# parameter table from the library.
+generate_dynamic_reconfigure_options(
+  cfg/Controller.cfg
+)
+
 generate_messages(
   DEPENDENCIES
   std_msgs
@@ -24,7 +36,7 @@ generate_messages(
 )
 
 catkin_package(
-  CATKIN_DEPENDS message_runtime std_msgs geometry_msgs
+  CATKIN_DEPENDS message_runtime dynamic_reconfigure std_msgs geometry_msgs
 )
 
 # Every executable in scripts/ (thin nodes and CLIs that call the library).
@@ -34,7 +46,7 @@ catkin_install_python(
   DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION}
 )
 
-install(DIRECTORY launch config models msg
+install(DIRECTORY launch config models msg srv cfg
   DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}
 )
 

@@ -54,7 +54,7 @@ $(VENV38)/.stamp: requirements/py38.txt
 	@mkdir -p $(VENV38) && touch $@
 
 # The catkin workspace: build/ws/src/usv_docking -> this checkout.
-$(WS)/.stamp: $(VENV)/.stamp package.xml CMakeLists.txt setup.py $(wildcard msg/*.msg) $(wildcard scripts/*) $(wildcard test/rostest/*.test)
+$(WS)/.stamp: $(VENV)/.stamp package.xml CMakeLists.txt setup.py $(wildcard msg/*.msg) $(wildcard srv/*.srv) $(wildcard cfg/*.cfg) $(wildcard scripts/*) $(wildcard test/rostest/*.test)
 	@$(MAKE) --no-print-directory links
 	cd $(WS) && PATH=$(SYS_PATH) catkin_make -DPYTHON_EXECUTABLE=$(VENV)/bin/python3 -DCATKIN_ENABLE_TESTING=ON > $(BUILD)/catkin_make.log 2>&1 \
 	  || { tail -40 $(BUILD)/catkin_make.log; exit 1; }
