@@ -1,0 +1,511 @@
+"""DockingSupervisor: the docking phase machine and the goal it hands to the controller.
+
+Time is passed in; no rospy. Each cycle pbvs_node calls::
+
+    out = supervisor.update(now, world_T_base, dock_filter.state(now))
+
+and publishes ``out.goal`` (a Pose2D in the world frame W) through tf2 as
+``dock_goal``; ``out.goal is None`` means "command nothing" (the controller
+times the goal out and goes neutral).
+
+Phases (values of ``msg/DockingState.msg``) and the goal in each, with the
+dock frame D from the filter's belief W_T_D (x into the dock, opening at
+x = -0.75, see :mod:`usv_docking.pbvs.success`):
+
+* IDLE: nothing commanded until :meth:`DockingSupervisor.start`.
+* SEARCH: waiting for the filter's first belief. With ``search_spin`` the goal
+  is the boat's own position with a yaw ``search_yaw_step`` ahead of its own,
+  so the controller turns in place (no translation) until the dock comes into
+  the camera's view; otherwise no goal.
+* APPROACH: the pre-dock point P = D * (-(0.75 + predock_distance), 0, 0) with
+  D's yaw: on the dock's axis, outside the opening, facing in. The controller
+  turns toward P and drives there; the goal yaw only matters on arrival.
+* ALIGN (within ``predock_radius`` of P): the same goal, now within the
+  controller's arrival radius, so it turns in place onto the axis. Done when
+  the heading error is below ``align_heading_tol`` and the boat is within
+  ``align_lateral_tol`` of the axis.
+* FINAL: a carrot on the axis, ``final_lookahead`` ahead of the boat's
+  projection onto it, saturating at D * (``final_goal_inset``, 0, 0). Chasing
+  a point on the axis ahead of it makes the boat converge onto the axis
+  instead of cutting the corner to D, and it only ever asks for turning and
+  driving forward. The goal sits slightly inside D because the controller
+  stops within its arrival radius short of the goal, and the hull has only
+  0.2 m to spare fore and aft. After ``final_pause_rejections`` consecutive
+  rejected estimates the goal becomes the boat's own pose (pause): the
+  belief may be wrong (a VIO pose jump) and the blocks are close; steering
+  resumes once the filter accepts an estimate or re-initialises.
+* DOCKED: the footprint is inside the docking area with ``docked_margin`` to
+  spare and the heading error below ``docked_heading_tol``, continuously for
+  ``docked_dwell``. The goal stays the final goal D * (``final_goal_inset``,
+  0, 0), which the boat is then within the controller's arrival radius of, so
+  the controller is neutral but for lining up the yaw, and it drives back in
+  if a current pushes the boat out. It follows the belief (not a pose latched
+  in the world), so a VIO pose jump is corrected once the filter recovers;
+  while estimates are being rejected (``final_pause_rejections``) the goal is
+  the boat's own pose instead.
+* ABORTED: no goal; ``reason`` says why.
+
+Why it is shaped like this (the underactuated hull; the paper's two failures
+began with a large heading error near the dock): the boat is never asked to
+move sideways. Every goal is reached by turning, then driving forward. The
+big turns happen at P, far enough out that the hull can turn in place
+without touching the dock: P must lie outside the *commit line*, which is
+``turning_radius(hull) + turn_clearance`` in front of the dock's mouth
+(checked at construction). In FINAL, while the boat is still outside the
+commit line, a lateral offset beyond ``final_max_lateral`` or a heading error
+beyond ``final_max_heading`` lasting ``final_misalign_time`` sends it back to
+APPROACH (turn, go back out to P, align again) instead of letting it hit the
+blocks. Past the commit line it can no longer turn safely and is committed.
+
+Transitions (anything else raises :class:`SupervisorError`, an internal bug):
+IDLE -> SEARCH -> APPROACH -> ALIGN -> FINAL -> DOCKED in order; fall-backs
+ALIGN -> APPROACH (drifted beyond ``realign_radius`` from P) and FINAL ->
+APPROACH (misaligned before the commit line); any -> ABORTED
+(:meth:`~DockingSupervisor.abort`, the filter holding longer than
+``hold_abort_timeout``, ``search_timeout``, ``docking_timeout``, the belief
+lost); ABORTED / DOCKED -> SEARCH on :meth:`~DockingSupervisor.start`.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+from typing import Any, Deque, Dict, Mapping, NamedTuple, Optional
+
+from usv_docking.geometry import Pose2D, wrap_angle
+from usv_docking.pbvs.dock_filter import FilterConfig, FilterState, PbvsConfigError, config_from_mapping, config_param
+from usv_docking.pbvs.success import (
+    DockGeometry,
+    HullGeometry,
+    area_margin,
+    turning_radius,
+)
+
+__all__ = [
+    "IDLE",
+    "SEARCH",
+    "APPROACH",
+    "ALIGN",
+    "FINAL",
+    "DOCKED",
+    "ABORTED",
+    "PHASE_NAMES",
+    "ALLOWED_TRANSITIONS",
+    "SupervisorError",
+    "SupervisorConfig",
+    "GeometryConfig",
+    "NodeConfig",
+    "PbvsConfig",
+    "load_pbvs_config",
+    "Output",
+    "Transition",
+    "DockingSupervisor",
+]
+
+# Values of msg/DockingState.msg PHASE_*.
+IDLE = 0
+SEARCH = 1
+APPROACH = 2
+ALIGN = 3
+FINAL = 4
+DOCKED = 5
+ABORTED = 6
+
+PHASE_NAMES: Dict[int, str] = {
+    IDLE: "IDLE", SEARCH: "SEARCH", APPROACH: "APPROACH", ALIGN: "ALIGN",
+    FINAL: "FINAL", DOCKED: "DOCKED", ABORTED: "ABORTED",
+}
+
+#: Every transition the supervisor may make (from, to).
+ALLOWED_TRANSITIONS = frozenset(
+    [(IDLE, SEARCH), (SEARCH, APPROACH), (APPROACH, ALIGN), (ALIGN, FINAL), (FINAL, DOCKED),
+     (ALIGN, APPROACH), (FINAL, APPROACH), (DOCKED, SEARCH), (ABORTED, SEARCH)]
+    + [(p, ABORTED) for p in PHASE_NAMES if p != ABORTED]
+)
+
+_ACTIVE = (APPROACH, ALIGN, FINAL)
+
+
+class SupervisorError(RuntimeError):
+    """A transition the phase machine does not allow: a bug, never bad input."""
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+@dataclasses.dataclass(frozen=True)
+class SupervisorConfig:
+    """Every phase-machine parameter (``~supervisor/<name>`` of pbvs_node); see ``config/pbvs.yaml``."""
+
+    predock_distance: float = config_param(2.5, "m", "pre-dock point P this far outside the opening, on the axis",
+                                     0.0, 50.0, lo_open=True)
+    predock_radius: float = config_param(0.4, "m", "APPROACH -> ALIGN within this of P (> controller arrival_radius)",
+                                   0.0, 10.0, lo_open=True)
+    realign_radius: float = config_param(1.0, "m", "ALIGN -> APPROACH when drifted this far from P", 0.0, 20.0,
+                                   lo_open=True)
+    align_heading_tol: float = config_param(0.26, "rad", "ALIGN -> FINAL below this heading error (15 deg)", 0.0,
+                                      math.pi, lo_open=True)
+    align_lateral_tol: float = config_param(0.4, "m", "ALIGN -> FINAL within this of the axis", 0.0, 5.0, lo_open=True)
+    final_lookahead: float = config_param(1.0, "m", "FINAL carrot this far ahead of the boat along the axis", 0.0, 10.0,
+                                    lo_open=True)
+    final_goal_inset: float = config_param(0.1, "m", "final goal this far inside D along x (controller stops short)",
+                                     -0.5, 0.5)
+    final_max_lateral: float = config_param(0.55, "m", "FINAL -> APPROACH beyond this off the axis (before commit)",
+                                      0.0, 5.0, lo_open=True)
+    final_max_heading: float = config_param(0.7, "rad", "FINAL -> APPROACH beyond this heading error (40 deg)", 0.0,
+                                      math.pi, lo_open=True)
+    final_misalign_time: float = config_param(0.5, "s", "misalignment must last this long to fall back", 0.0, 60.0)
+    turn_clearance: float = config_param(0.1, "m", "room kept between the turning hull and the dock's mouth", 0.0, 5.0)
+    final_pause_rejections: int = config_param(3, "-", "FINAL and DOCKED pause (goal = own pose) after this many "
+                                               "consecutive rejected estimates (0: never)", 0, 1000)
+    docked_margin: float = config_param(0.03, "m", "DOCKED needs the footprint this far inside the area", 0.0, 0.5)
+    docked_heading_tol: float = config_param(0.26, "rad", "DOCKED needs the heading error below this (15 deg)", 0.0,
+                                       math.pi, lo_open=True)
+    docked_dwell: float = config_param(1.0, "s", "DOCKED conditions must hold this long", 0.0, 60.0)
+    search_spin: bool = config_param(True, "-", "SEARCH turns the boat in place to bring the dock into view")
+    search_yaw_step: float = config_param(0.5, "rad", "SEARCH goal yaw this far ahead of the boat's (CCW)", -math.pi,
+                                    math.pi)
+    search_timeout: float = config_param(120.0, "s", "ABORTED if SEARCH finds no dock this long (0: never)", 0.0, 1e5)
+    hold_abort_timeout: float = config_param(15.0, "s", "ABORTED if the filter holds this long while docking", 0.0,
+                                       1e5, lo_open=True)
+    docking_timeout: float = config_param(300.0, "s", "ABORTED if not DOCKED this long after start (0: never)", 0.0,
+                                    1e5)
+
+
+@dataclasses.dataclass(frozen=True)
+class GeometryConfig:
+    """Hull and dock dimensions (``~geometry/<name>``): paper Table "Hardware specifications"."""
+
+    hull_length: float = config_param(1.1, "m", "hull footprint length", 0.0, 20.0, lo_open=True)
+    hull_width: float = config_param(0.78, "m", "hull footprint width", 0.0, 20.0, lo_open=True)
+    hull_center_x: float = config_param(0.0, "m", "footprint centre ahead of base_link", -10.0, 10.0)
+    area_length: float = config_param(1.5, "m", "docking area along the dock axis", 0.0, 50.0, lo_open=True)
+    area_width: float = config_param(1.5, "m", "docking area across the dock axis", 0.0, 50.0, lo_open=True)
+    footprint_length: float = config_param(2.5, "m", "dock's outer footprint along the axis", 0.0, 50.0, lo_open=True)
+    footprint_width: float = config_param(2.5, "m", "dock's outer footprint across the axis", 0.0, 50.0, lo_open=True)
+    success_max_heading_error: float = config_param(0.349066, "rad", "success rule: heading error at most this "
+                                                    "(20 deg)", 0.0, math.pi, lo_open=True)
+
+    def __post_init__(self) -> None:
+        if self.footprint_length < self.area_length or self.footprint_width < self.area_width:
+            raise PbvsConfigError("geometry/footprint_* must be at least geometry/area_*")
+        if self.hull_width > self.area_width or self.hull_length > self.area_length:
+            raise PbvsConfigError("geometry: the hull (%.2f x %.2f m) does not fit the docking area (%.2f x %.2f m)"
+                                  % (self.hull_length, self.hull_width, self.area_length, self.area_width))
+
+    @property
+    def hull(self) -> HullGeometry:
+        return HullGeometry(self.hull_length, self.hull_width, self.hull_center_x)
+
+    @property
+    def dock(self) -> DockGeometry:
+        return DockGeometry(self.area_length, self.area_width, self.footprint_length, self.footprint_width)
+
+
+@dataclasses.dataclass(frozen=True)
+class NodeConfig:
+    """What pbvs_node itself reads (``~node/<name>``); not used by this library."""
+
+    rate_hz: float = config_param(10.0, "Hz", "supervisor cycle and tf2 broadcast rate", 0.1, 200.0)
+    dock_frame: str = config_param("dock", "-", "tf2 child frame of the filtered W_T_D")
+    goal_frame: str = config_param("dock_goal", "-", "tf2 child frame of the goal handed to the controller")
+    autostart: bool = config_param(False, "-", "start docking at launch (else wait for the start service)")
+    reset_filter_on_start: bool = config_param(True, "-", "forget the dock belief on every start")
+
+
+class PbvsConfig(NamedTuple):
+    """All of ``config/pbvs.yaml``, validated."""
+
+    filter: FilterConfig
+    supervisor: SupervisorConfig
+    geometry: GeometryConfig
+    node: NodeConfig
+
+
+_SECTIONS = {"filter": FilterConfig, "supervisor": SupervisorConfig, "geometry": GeometryConfig,
+             "node": NodeConfig}
+
+
+def load_pbvs_config(params: Optional[Mapping[str, Any]]) -> PbvsConfig:
+    """Validate pbvs_node's private parameters (``rospy.get_param("~")`` or the parsed YAML).
+
+    Sections ``filter``, ``supervisor``, ``geometry``, ``node``; a missing key
+    takes its default, anything unknown or out of range raises
+    :class:`PbvsConfigError`. Keys outside these sections are ignored only if
+    they are not mappings (so the node may keep scalar params of its own).
+    """
+    params = dict(params or {})
+    for key, value in params.items():
+        if key not in _SECTIONS and isinstance(value, Mapping):
+            raise PbvsConfigError("unknown parameter section %r (expected %s)" % (key, ", ".join(_SECTIONS)))
+    out = {}
+    for name, cls in _SECTIONS.items():
+        section = params.get(name) or {}
+        if not isinstance(section, Mapping):
+            raise PbvsConfigError("%s must be a mapping, got %r" % (name, section))
+        out[name] = config_from_mapping(cls, section, name)
+    cfg = PbvsConfig(**out)
+    DockingSupervisor(cfg.supervisor, cfg.geometry)  # cross-checks between sections
+    return cfg
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+class Output(NamedTuple):
+    """One supervisor cycle's result (what DockingState carries, plus the dock-frame view).
+
+    ``goal``: in W, None means command nothing. ``distance_error`` [m] and
+    ``heading_error`` [rad] (goal yaw minus boat yaw, wrapped) are to the goal,
+    NaN without a goal or odometry. ``dock``: the belief W_T_D used.
+    ``dock_T_base``: the boat in D (x along the axis, y off it), when known.
+    ``changed``: a transition happened in this cycle.
+    """
+
+    phase: int
+    goal: Optional[Pose2D]
+    reason: str
+    distance_error: float
+    heading_error: float
+    dock: Optional[Pose2D] = None
+    dock_T_base: Optional[Pose2D] = None
+    changed: bool = False
+
+    @property
+    def phase_name(self) -> str:
+        return PHASE_NAMES[self.phase]
+
+
+class Transition(NamedTuple):
+    t: float
+    from_phase: int
+    to_phase: int
+    reason: str
+
+
+# --------------------------------------------------------------------------- the supervisor
+
+
+class DockingSupervisor:
+    """The phase machine; see the module docstring. Time ``t`` is float seconds, passed in."""
+
+    def __init__(self, config: Optional[SupervisorConfig] = None, geometry: Optional[GeometryConfig] = None):
+        self.config = config if config is not None else SupervisorConfig()
+        self.geometry = geometry if geometry is not None else GeometryConfig()
+        c, dock, hull = self.config, self.geometry.dock, self.geometry.hull
+        #: x in D of the pre-dock point P [m].
+        self.predock_x = dock.opening_x - c.predock_distance
+        #: x in D in front of which the hull can still turn in place clear of the dock [m].
+        self.commit_x = dock.mouth_x - turning_radius(hull) - c.turn_clearance
+        if self.predock_x > self.commit_x:
+            raise PbvsConfigError(
+                "supervisor/predock_distance %.2f m puts the pre-dock point (x = %.2f m in D) inside the commit "
+                "line (x = %.2f m): the hull could not turn there clear of the dock; use at least %.2f m"
+                % (c.predock_distance, self.predock_x, self.commit_x, dock.opening_x - self.commit_x))
+        if c.realign_radius <= c.predock_radius:
+            raise PbvsConfigError("supervisor/realign_radius must exceed supervisor/predock_radius")
+        if c.final_max_lateral <= c.align_lateral_tol or c.final_max_heading <= c.align_heading_tol:
+            raise PbvsConfigError("supervisor/final_max_* must exceed supervisor/align_*_tol, or FINAL could "
+                                  "fall back right after ALIGN")
+        self.phase = IDLE
+        self.reason = "idle: waiting for start"
+        self.transitions: Deque[Transition] = collections.deque(maxlen=200)
+        self._t_start: Optional[float] = None
+        self._t_phase: Optional[float] = None
+        self._misaligned_since: Optional[float] = None
+        self._docked_since: Optional[float] = None
+        self._goal: Optional[Pose2D] = None
+
+    @classmethod
+    def from_params(cls, supervisor: Optional[Mapping[str, Any]] = None,
+                    geometry: Optional[Mapping[str, Any]] = None) -> DockingSupervisor:
+        """From the ``supervisor`` and ``geometry`` sections of pbvs.yaml; raises :class:`PbvsConfigError`."""
+        return cls(config_from_mapping(SupervisorConfig, supervisor, "supervisor"),
+                   config_from_mapping(GeometryConfig, geometry, "geometry"))
+
+    # -- commands -------------------------------------------------------------
+
+    def start(self, t: float) -> bool:
+        """Begin docking (IDLE, DOCKED or ABORTED -> SEARCH). False if already docking."""
+        if self.phase not in (IDLE, DOCKED, ABORTED):
+            return False
+        self._goto(t, SEARCH, "started: searching for the dock")
+        self._t_start = t
+        return True
+
+    def abort(self, t: float, reason: str) -> bool:
+        """Stop docking now (any phase -> ABORTED, e.g. the abort service or an estop). False if already so."""
+        if self.phase == ABORTED:
+            return False
+        self._goto(t, ABORTED, "aborted: %s" % (reason,))
+        return True
+
+    @property
+    def active(self) -> bool:
+        """True while driving toward the dock (APPROACH, ALIGN, FINAL)."""
+        return self.phase in _ACTIVE
+
+    # -- the cycle ------------------------------------------------------------
+
+    def update(self, t: float, world_T_base: Optional[Pose2D], filter_state: FilterState) -> Output:
+        """One cycle at time ``t`` [s]: maybe one transition, then the goal for the controller.
+
+        ``world_T_base``: the boat's pose W_T_B now (None if odometry is missing:
+        the phase and goal are kept). ``filter_state``: ``DockFilter.state(t)``.
+        """
+        phase0 = self.phase
+        belief = filter_state.belief if filter_state.initialised else None
+        self._check_aborts(t, filter_state, belief)
+
+        d_T_b = None
+        if belief is not None and world_T_base is not None:
+            d_T_b = belief.inverse().compose(world_T_base)
+
+        if self.phase in (IDLE, ABORTED):
+            self._goal = None
+        elif self.phase == DOCKED:
+            if world_T_base is not None and belief is not None:
+                self._docked_goal(belief, world_T_base, filter_state)
+        elif world_T_base is None:
+            self.reason = "%s: no odometry, goal kept" % PHASE_NAMES[self.phase]
+        elif self.phase == SEARCH:
+            self._search(t, world_T_base, belief)
+        else:
+            assert belief is not None and d_T_b is not None  # _check_aborts aborted otherwise
+            self._dock_phases(t, belief, world_T_base, d_T_b, filter_state)
+
+        dist = heading = float("nan")
+        if self._goal is not None and world_T_base is not None:
+            dist = math.hypot(self._goal.x - world_T_base.x, self._goal.y - world_T_base.y)
+            heading = wrap_angle(self._goal.yaw - world_T_base.yaw)
+        return Output(self.phase, self._goal, self.reason, dist, heading, belief, d_T_b, self.phase != phase0)
+
+    # -- internals ------------------------------------------------------------
+
+    def _goto(self, t: float, phase: int, reason: str) -> None:
+        if (self.phase, phase) not in ALLOWED_TRANSITIONS:
+            raise SupervisorError("transition %s -> %s is not allowed" % (PHASE_NAMES[self.phase], PHASE_NAMES[phase]))
+        self.transitions.append(Transition(t, self.phase, phase, reason))
+        self.phase = phase
+        self.reason = reason
+        self._t_phase = t
+        self._misaligned_since = None
+        self._docked_since = None
+        if phase == ABORTED:
+            self._goal = None
+
+    def _check_aborts(self, t: float, fs: FilterState, belief: Optional[Pose2D]) -> None:
+        c = self.config
+        if self.phase in (IDLE, DOCKED, ABORTED):
+            return
+        assert self._t_start is not None and self._t_phase is not None
+        if c.docking_timeout > 0 and t - self._t_start > c.docking_timeout:
+            self._goto(t, ABORTED, "aborted: not docked within %.0f s" % c.docking_timeout)
+        elif self.phase == SEARCH:
+            if belief is None and c.search_timeout > 0 and t - self._t_phase > c.search_timeout:
+                self._goto(t, ABORTED, "aborted: no dock found within %.0f s" % c.search_timeout)
+        elif belief is None:
+            self._goto(t, ABORTED, "aborted: dock belief lost (filter reset?)")
+        elif fs.holding and fs.hold_since is not None and t - fs.hold_since > c.hold_abort_timeout:
+            self._goto(t, ABORTED, "aborted: dock estimate on hold for %.1f s (%s)" % (
+                t - fs.hold_since, fs.hold_reason))
+
+    def _search(self, t: float, world_T_base: Pose2D, belief: Optional[Pose2D]) -> None:
+        c = self.config
+        if belief is not None:
+            self._goto(t, APPROACH, "dock found at (%.2f, %.2f, %.0f deg): approaching the pre-dock point" % (
+                belief.x, belief.y, math.degrees(belief.yaw)))
+            self._goal = self._predock(belief)
+            return
+        if c.search_spin:
+            self._goal = Pose2D.make(world_T_base.x, world_T_base.y, world_T_base.yaw + c.search_yaw_step)
+            self.reason = "SEARCH: turning in place, waiting for consistent dock estimates"
+        else:
+            self._goal = None
+            self.reason = "SEARCH: waiting for consistent dock estimates"
+
+    def _dock_phases(self, t: float, belief: Pose2D, world_T_base: Pose2D, b: Pose2D, fs: FilterState) -> None:
+        """APPROACH, ALIGN and FINAL; ``b`` is the boat in D."""
+        c, geo = self.config, self.geometry
+        predock = self._predock(belief)
+        to_p = math.hypot(b.x - self.predock_x, b.y)
+        yaw_err = wrap_angle(-b.yaw)  # dock yaw minus boat yaw
+
+        if self.phase == APPROACH:
+            if to_p <= c.predock_radius:
+                self._goto(t, ALIGN, "at the pre-dock point (%.2f m): turning onto the dock axis" % to_p)
+            else:
+                self.reason = "APPROACH: %.1f m to the pre-dock point" % to_p
+            self._goal = predock
+        elif self.phase == ALIGN:
+            if to_p > c.realign_radius:
+                self._goto(t, APPROACH, "drifted %.2f m from the pre-dock point: approaching again" % to_p)
+            elif abs(yaw_err) <= c.align_heading_tol and abs(b.y) <= c.align_lateral_tol:
+                self._goto(t, FINAL, "aligned (heading error %.1f deg, %.2f m off the axis): going in" % (
+                    math.degrees(yaw_err), b.y))
+                self._goal = self._carrot(belief, b)
+                return
+            else:
+                self.reason = "ALIGN: heading error %.1f deg, %.2f m off the axis" % (math.degrees(yaw_err), b.y)
+            self._goal = predock
+        if self.phase != FINAL:
+            return
+
+        # FINAL: first the pause, then the fall-back, then success, then the carrot.
+        n_rej = fs.consecutive_rejections
+        if c.final_pause_rejections > 0 and n_rej >= c.final_pause_rejections:
+            # The estimates disagree with the belief: it may be wrong (a VIO pose jump), and the
+            # blocks are close. Neither steer nor fall back on it until the filter accepts an
+            # estimate or re-initialises.
+            self._goal = world_T_base
+            self._misaligned_since = self._docked_since = None
+            self.reason = "FINAL: paused, %d consecutive estimates rejected (%s)" % (n_rej, fs.last_reason)
+            return
+        misaligned = abs(b.y) > c.final_max_lateral or abs(yaw_err) > c.final_max_heading
+        if misaligned and b.x < self.commit_x:
+            if self._misaligned_since is None:
+                self._misaligned_since = t
+            if t - self._misaligned_since >= c.final_misalign_time:
+                self._goto(t, APPROACH, "misaligned before the dock (%.2f m off the axis, heading error %.0f deg): "
+                           "backing out to the pre-dock point" % (b.y, math.degrees(yaw_err)))
+                self._goal = predock
+                return
+        else:
+            self._misaligned_since = None
+
+        final_x = c.final_goal_inset
+        margin = area_margin(b, Pose2D.identity(), geo.hull, geo.dock)
+        if margin >= c.docked_margin and abs(yaw_err) <= c.docked_heading_tol:
+            if self._docked_since is None:
+                self._docked_since = t
+            if t - self._docked_since >= c.docked_dwell:
+                self._goto(t, DOCKED, "docked: footprint %.2f m inside the area, heading error %.1f deg" % (
+                    margin, math.degrees(yaw_err)))
+                self._docked_goal(belief, world_T_base, fs)
+                return
+        else:
+            self._docked_since = None
+
+        self._goal = self._carrot(belief, b)
+        self.reason = "FINAL: %.2f m to go, %.2f m off the axis, heading error %.1f deg%s" % (
+            final_x - b.x, b.y, math.degrees(yaw_err), " (committed)" if b.x >= self.commit_x else "")
+
+    def _docked_goal(self, belief: Pose2D, world_T_base: Pose2D, fs: FilterState) -> None:
+        c = self.config
+        if c.final_pause_rejections > 0 and fs.consecutive_rejections >= c.final_pause_rejections:
+            self._goal = world_T_base
+            self.reason = "DOCKED: holding still, %d consecutive estimates rejected" % fs.consecutive_rejections
+        else:
+            self._goal = belief.compose(Pose2D(c.final_goal_inset, 0.0, 0.0))
+            if not self.reason.startswith("docked:"):
+                self.reason = "DOCKED: holding at the final goal"
+
+    def _predock(self, belief: Pose2D) -> Pose2D:
+        """The pre-dock point P in W: on the dock axis outside the opening, facing in."""
+        return belief.compose(Pose2D(self.predock_x, 0.0, 0.0))
+
+    def _carrot(self, belief: Pose2D, b: Pose2D) -> Pose2D:
+        """FINAL's goal: on the axis, ``final_lookahead`` ahead of the boat, at most the final goal; D's yaw."""
+        carrot_x = min(b.x + self.config.final_lookahead, self.config.final_goal_inset)
+        return belief.compose(Pose2D(carrot_x, 0.0, 0.0))

@@ -1,0 +1,338 @@
+"""DockFilter: gating, initialisation, hold, recovery and the two modes, driven with synthetic estimates."""
+
+from __future__ import annotations
+
+import math
+import types
+
+import numpy as np
+import pytest
+
+from usv_docking.geometry import Pose2D, relative_pose
+from usv_docking.pbvs.dock_filter import (
+    REJECT_REASONS,
+    DockEstimate,
+    DockFilter,
+    FilterConfig,
+    PbvsConfigError,
+    estimate_from_msg,
+    world_covariance,
+)
+
+pytestmark = pytest.mark.py38
+
+DOCK = Pose2D.make(5.0, -3.0, 0.7)  # true W_T_D
+SIGMA_POS = 0.05  # [m] noise of the synthetic NDPE
+SIGMA_YAW = math.radians(1.0)
+COV = (SIGMA_POS ** 2, 0.0, 0.0, 0.0, SIGMA_POS ** 2, 0.0, 0.0, 0.0, SIGMA_YAW ** 2)
+DT = 0.1  # [s] 10 Hz estimates
+
+
+def boat_at(t: float) -> Pose2D:
+    """A boat circling slowly 4 m in front of the dock, so the covariance rotation matters."""
+    return DOCK.compose(Pose2D.make(-4.0 + 0.5 * math.cos(0.1 * t), 0.5 * math.sin(0.1 * t), 0.3 * math.sin(0.2 * t)))
+
+
+def estimate(t, rng=None, dock=DOCK, offset=(0.0, 0.0, 0.0), cov=COV, boat=None):
+    """An NDPE-like estimate at stamp ``t``: relative pose with noise and an optional offset in W."""
+    boat = boat if boat is not None else boat_at(t)
+    target = Pose2D.make(dock.x + offset[0], dock.y + offset[1], dock.yaw + offset[2])
+    rel = relative_pose(boat, target)
+    if rng is not None:
+        rel = Pose2D.make(rel.x + rng.normal(0, SIGMA_POS), rel.y + rng.normal(0, SIGMA_POS),
+                          rel.yaw + rng.normal(0, SIGMA_YAW))
+    return DockEstimate(t, rel, boat.compose(rel), cov)
+
+
+def initialised_filter(config=None, seed=0, t0=0.0, n=3):
+    f = DockFilter(config)
+    rng = np.random.RandomState(seed)
+    for i in range(n):
+        f.update(t0 + i * DT, estimate(t0 + i * DT, rng))
+    assert f.initialised
+    return f, rng, t0 + n * DT
+
+
+def test_outliers_rejected_while_consistent_estimates_are_accepted():
+    f, rng, t = initialised_filter()
+    outliers = []
+    inliers = 0
+    for i in range(300):
+        t += DT
+        if i % 10 == 5:
+            kind = (i // 10) % 3  # 1 m jump, 30 deg jump, both
+            a = rng.uniform(-math.pi, math.pi)
+            dx, dy = (math.cos(a), math.sin(a)) if kind != 1 else (0.0, 0.0)
+            dyaw = math.radians(30.0) * (1 if i % 20 == 5 else -1) if kind != 0 else 0.0
+            r = f.update(t, estimate(t, rng, offset=(dx, dy, dyaw)))
+            outliers.append(r)
+        else:
+            r = f.update(t, estimate(t, rng))
+            inliers += 1
+    assert len(outliers) == 30
+    assert all(not r.accepted and r.outcome in ("jump", "chi2") for r in outliers), [r.detail for r in outliers]
+    s = f.state(t)
+    assert s.rejected_by_reason["jump"] + s.rejected_by_reason["chi2"] >= 30
+    assert s.accepted >= 3 + inliers - 3  # at most 3 noise tails lost, out of 270
+    assert s.rejected <= 33
+    assert s.reinitialisations == 0
+    assert not s.holding
+    assert math.hypot(s.belief.x - DOCK.x, s.belief.y - DOCK.y) < 0.03
+    assert abs(s.belief.yaw - DOCK.yaw) < math.radians(1.0)
+    assert "accepted" in s.last_reason
+
+
+def test_first_agreeing_estimates_initialise_and_an_early_outlier_is_ignored():
+    f = DockFilter()
+    rng = np.random.RandomState(1)
+    first = f.update(0.0, estimate(0.0, rng, offset=(1.0, 0.0, 0.0)))  # the very first one is an outlier
+    assert first.outcome == "pending" and not f.initialised
+    assert f.update(0.1, estimate(0.1, rng)).outcome == "pending"
+    assert f.update(0.2, estimate(0.2, rng)).outcome == "pending"  # 2 agree, 3 needed
+    r = f.update(0.3, estimate(0.3, rng))
+    assert r.outcome == "initialised" and r.accepted
+    s = f.state(0.3)
+    assert s.accepted == 3
+    assert s.rejected_by_reason["init_outlier"] == 1
+    assert math.hypot(s.belief.x - DOCK.x, s.belief.y - DOCK.y) < 0.1
+    assert "initialised from 3" in s.last_reason
+
+
+def test_initialisation_is_robust_to_a_median_breaking_outlier():
+    # Two outliers that agree with each other cannot seed the belief: 3 are needed.
+    f = DockFilter()
+    f.update(0.0, estimate(0.0, offset=(1.5, 0.0, 0.0)))
+    f.update(0.1, estimate(0.1, offset=(1.55, 0.0, 0.0)))
+    assert not f.initialised
+    for i in range(3):
+        f.update(0.2 + 0.1 * i, estimate(0.2 + 0.1 * i))
+    assert f.initialised
+    assert f.belief.x == pytest.approx(DOCK.x, abs=1e-6)
+    assert f.state(0.5).rejected_by_reason["init_outlier"] == 2
+
+
+def test_estimates_that_never_agree_expire_from_the_initialisation_window():
+    f = DockFilter(FilterConfig(init_window=1.0))
+    rng = np.random.RandomState(2)
+    for i in range(30):  # garbage: the dock anywhere within 5 m
+        t = 0.1 * i
+        f.update(t, estimate(t, offset=(rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(-3, 3))))
+    s = f.state(3.0)
+    assert not s.initialised and s.belief is None
+    assert s.rejected_by_reason["init_expired"] > 0
+    assert s.pending <= 11
+
+
+def test_stale_estimates_put_the_belief_on_hold_and_a_fresh_one_releases_it():
+    cfg = FilterConfig(stale_timeout=2.0)
+    f, rng, t = initialised_filter(cfg)
+    last = t - DT
+    assert not f.state(last + 1.9).holding
+    s = f.state(last + 2.5)
+    assert s.holding and s.hold_reason.startswith("stale")
+    assert s.hold_since == pytest.approx(last + 2.0)
+    assert s.belief == f.belief  # held, not changed
+    # The belief's covariance grows with the process noise while nothing arrives.
+    assert s.covariance[0] > f.state(last).covariance[0]
+    r = f.update(last + 3.0, estimate(last + 3.0, rng))
+    assert r.accepted
+    assert not f.state(last + 3.0).holding
+
+
+def test_consecutive_rejections_put_the_belief_on_hold():
+    cfg = FilterConfig(hold_after_rejections=5, recover_count=50)
+    f, rng, t = initialised_filter(cfg)
+    for i in range(5):
+        assert not f.state(t).holding
+        r = f.update(t, estimate(t, rng, offset=(0.0, 0.0, math.radians(30.0 * (-1) ** i))))
+        assert r.outcome == "jump"
+        t += DT
+    s = f.state(t)
+    assert s.holding and "5 consecutive rejections" in s.hold_reason and "jump" in s.hold_reason
+    assert s.consecutive_rejections == 5
+    assert f.update(t, estimate(t, rng)).accepted
+    assert not f.state(t).holding and f.state(t).consecutive_rejections == 0
+
+
+def test_recovery_after_a_persistent_consistent_shift():
+    # The world jumps by 1 m and 10 deg (a VIO pose jump): every estimate now disagrees with
+    # the belief, but they all agree with each other, so the belief is re-initialised.
+    cfg = FilterConfig()
+    f, rng, t = initialised_filter(cfg)
+    shift = (0.8, -0.6, math.radians(10.0))
+    outcomes = []
+    for _ in range(20):
+        outcomes.append(f.update(t, estimate(t, rng, offset=shift)).outcome)
+        t += DT
+    n = cfg.recover_count
+    assert outcomes[:n - 1] == ["jump"] * (n - 1)
+    assert outcomes[n - 1] == "reinitialised"
+    assert all(o == "accepted" for o in outcomes[n:])
+    s = f.state(t)
+    assert s.reinitialisations == 1
+    assert math.hypot(s.belief.x - DOCK.x - shift[0], s.belief.y - DOCK.y - shift[1]) < 0.05
+    assert abs(s.belief.yaw - DOCK.yaw - shift[2]) < math.radians(1.5)
+    assert not s.holding
+
+
+def test_scattered_outliers_never_reinitialise_a_right_belief():
+    f, rng, t = initialised_filter()
+    before = f.belief
+    for _ in range(60):
+        a = rng.uniform(-math.pi, math.pi)
+        assert not f.update(t, estimate(t, rng, offset=(math.cos(a), math.sin(a), 0.0))).accepted
+        t += DT
+    s = f.state(t)
+    assert s.reinitialisations == 0
+    assert s.belief == before
+    assert s.holding and "consecutive rejections" in s.hold_reason
+
+
+def test_belief_follows_slow_vio_drift():
+    # W drifts 1 cm/s and 0.05 deg/s: over 100 s the dock moves 1 m and 5 deg in W.
+    f = DockFilter()
+    rng = np.random.RandomState(3)
+    worst = 0.0
+    for i in range(1000):
+        t = i * DT
+        drifting = Pose2D.make(DOCK.x + 0.01 * t, DOCK.y, DOCK.yaw + math.radians(0.05) * t)
+        f.update(t, estimate(t, rng, dock=drifting))
+        if f.initialised and t > 10.0:
+            b = f.belief
+            worst = max(worst, math.hypot(b.x - drifting.x, b.y - drifting.y))
+    s = f.state(t)
+    assert worst < 0.1
+    assert s.rejected <= 15
+
+
+def test_first_estimate_mode_freezes_the_belief():
+    f, rng, t = initialised_filter(FilterConfig(mode="first_estimate"))
+    frozen = f.belief
+    for _ in range(50):
+        r = f.update(t, estimate(t, rng, offset=(0.3, 0.0, 0.0)))
+        assert r.outcome == "ignored" and not r.accepted
+        t += DT
+    s = f.state(t + 100.0)
+    assert s.frozen and s.belief == frozen
+    assert s.ignored == 50 and s.accepted == 3 and s.rejected == 0
+    assert not s.holding  # a frozen goal does not need estimates
+    # every_frame, same stream: the belief moves to the new dock.
+    g, rng, t = initialised_filter()
+    for _ in range(50):
+        g.update(t, estimate(t, rng, offset=(0.3, 0.0, 0.0)))
+        t += DT
+    assert g.belief.x - DOCK.x == pytest.approx(0.3, abs=0.05)
+    assert not g.state(t).frozen
+
+
+@pytest.mark.parametrize("mutate, reason", [
+    (lambda e: e._replace(relative=Pose2D(float("nan"), 0.0, 0.0)), "not_finite"),
+    (lambda e: e._replace(world=Pose2D(0.0, float("inf"), 0.0)), "not_finite"),
+    (lambda e: e._replace(covariance=(float("nan"),) + COV[1:]), "not_finite"),
+    (lambda e: e._replace(stamp=float("nan")), "not_finite"),
+    (lambda e: e._replace(covariance=(1.0, 2.0)), "not_finite"),  # malformed
+    (lambda e: e._replace(stamp=e.stamp - 0.5), "out_of_order"),
+    (lambda e: e._replace(stamp=e.stamp + 5.0), "future"),
+    (lambda e: e._replace(covariance=(0.01, 0.005, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.001)), "bad_covariance"),
+    (lambda e: e._replace(covariance=(0.01, 0.0, 0.0, 0.0, -0.01, 0.0, 0.0, 0.0, 0.001)), "bad_covariance"),
+    (lambda e: e._replace(covariance=(4.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.001)), "uncertain"),
+    (lambda e: e._replace(covariance=(0.01, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.5)), "uncertain"),
+    (lambda e: e._replace(relative=Pose2D(20.0, 0.0, 0.0)), "out_of_range"),
+])
+def test_bad_estimates_are_counted_by_reason(mutate, reason):
+    f, rng, t = initialised_filter()
+    belief = f.belief
+    r = f.update(t, mutate(estimate(t, rng)))
+    assert not r.accepted and r.outcome == reason
+    s = f.state(t)
+    assert s.rejected_by_reason[reason] == 1 and s.rejected == 1
+    assert set(s.rejected_by_reason) == set(REJECT_REASONS)
+    assert s.last_reason.startswith("rejected (%s)" % reason)
+    assert f.belief == belief
+
+
+def test_too_old_estimate():
+    f, rng, t = initialised_filter()
+    r = f.update(t + 2.0, estimate(t, rng))
+    assert r.outcome == "too_old"
+
+
+def test_zero_covariance_means_unknown_not_certain():
+    f = DockFilter()
+    for i in range(3):
+        f.update(0.1 * i, estimate(0.1 * i, cov=(0.0,) * 9))
+    s = f.state(0.2)
+    assert s.initialised
+    # The default sigma (0.3 m) over 3 estimates, not a zero covariance.
+    assert s.covariance[0] == pytest.approx(0.3 ** 2 / 3 + 0.03 ** 2 / 3, rel=0.05)
+    # A 0.5 m offset passes the chi2 test under that covariance (and the 0.75 m jump bound).
+    assert f.update(0.3, estimate(0.3, offset=(0.5, 0.0, 0.0), cov=(0.0,) * 9)).accepted
+
+
+def test_covariance_is_rotated_into_the_world_by_the_boat_yaw():
+    rel = np.diag([0.25, 0.0025, 1e-4])  # 0.5 m along the boat's x, 5 cm across
+    w = world_covariance(rel, math.pi / 2)  # boat facing +y
+    assert w[0, 0] == pytest.approx(0.0025) and w[1, 1] == pytest.approx(0.25)
+    assert w[2, 2] == pytest.approx(1e-4)
+    w45 = world_covariance(rel, math.pi / 4)
+    assert w45[0, 1] == pytest.approx((0.25 - 0.0025) / 2)
+    # In the filter: facing +y, an offset along world y (the boat's x) is plausible, along world x is not.
+    cov = tuple(rel.reshape(9))
+    facing_y = Pose2D.make(DOCK.x, DOCK.y - 4.0, math.pi / 2)
+    cfg = FilterConfig(max_jump_position=2.0)
+    f = DockFilter(cfg)
+    for i in range(3):
+        f.update(0.1 * i, estimate(0.1 * i, boat=facing_y, cov=cov))
+    assert f.update(0.3, estimate(0.3, boat=facing_y, offset=(0.0, 0.6, 0.0), cov=cov)).accepted
+    assert f.update(0.4, estimate(0.4, boat=facing_y, offset=(0.6, 0.0, 0.0), cov=cov)).outcome == "chi2"
+
+
+def test_yaw_residual_is_wrapped_at_plus_minus_pi():
+    dock = Pose2D.make(2.0, 1.0, math.pi - 0.01)
+    f = DockFilter()
+    for i in range(40):
+        yaw_off = 0.02 if i % 2 else 0.0  # alternates between pi - 0.01 and -pi + 0.01
+        f.update(0.1 * i, estimate(0.1 * i, dock=dock, offset=(0.0, 0.0, yaw_off)))
+    s = f.state(4.0)
+    assert s.rejected == 0
+    assert abs(abs(s.belief.yaw) - math.pi) < 0.02
+
+
+def test_reset_forgets_everything():
+    f, rng, t = initialised_filter()
+    f.update(t, estimate(t, offset=(1.0, 0.0, 0.0)))
+    f.reset()
+    s = f.state(t)
+    assert not s.initialised and s.accepted == 0 and s.rejected == 0 and s.last_reason == "no estimate yet"
+    assert f.update(t - 1.0, estimate(t - 1.0)).outcome == "pending"  # no memory of the last stamp
+
+
+def test_estimate_from_msg_duck_typed():
+    ns = types.SimpleNamespace
+    stamp = ns(secs=12, nsecs=500000000)
+    msg = ns(header=ns(stamp=stamp), relative=ns(x=3.0, y=0.5, theta=0.1), world=ns(x=4.0, y=1.0, theta=0.2),
+             covariance=list(COV), latency=0.05, model_id="ndpe-abc")
+    e = estimate_from_msg(msg)
+    assert e.stamp == pytest.approx(12.5)
+    assert e.relative == (3.0, 0.5, 0.1) and e.world == (4.0, 1.0, 0.2)
+    assert e.covariance == COV and e.latency == 0.05 and e.model_id == "ndpe-abc"
+    msg.header.stamp = ns(to_sec=lambda: 7.25)
+    assert estimate_from_msg(msg).stamp == 7.25
+
+
+def test_configuration_errors_are_clear():
+    with pytest.raises(PbvsConfigError, match="did you mean 'chi2_threshold'"):
+        DockFilter.from_params({"chi2_treshold": 9.0})
+    with pytest.raises(PbvsConfigError, match="filter/mode must be one of"):
+        DockFilter.from_params({"mode": "last_frame"})
+    with pytest.raises(PbvsConfigError, match="filter/init_count must be an integer"):
+        DockFilter.from_params({"init_count": 2.5})
+    with pytest.raises(PbvsConfigError, match="filter/chi2_threshold .* below its range"):
+        DockFilter.from_params({"chi2_threshold": 0.0})
+    with pytest.raises(PbvsConfigError, match="must be a number"):
+        DockFilter.from_params({"stale_timeout": "2"})
+    with pytest.raises(PbvsConfigError, match="default_sigma"):
+        DockFilter.from_params({"default_sigma_position": 2.0})
+    f = DockFilter.from_params({"mode": "first_estimate", "init_count": 1, "chi2_threshold": 7})
+    assert f.config.chi2_threshold == 7.0 and isinstance(f.config.chi2_threshold, float)
+    assert f.config.mode == "first_estimate"

@@ -1,0 +1,285 @@
+"""DockingSupervisor: phases, goals, fall-backs, aborts and configuration, one cycle at a time."""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+
+import pytest
+import yaml
+
+from usv_docking.geometry import Pose2D
+from usv_docking.pbvs import supervisor as sup_mod
+from usv_docking.pbvs.dock_filter import FilterConfig, FilterState, PbvsConfigError, describe_config
+from usv_docking.pbvs.supervisor import (
+    ABORTED,
+    ALIGN,
+    ALLOWED_TRANSITIONS,
+    APPROACH,
+    DOCKED,
+    FINAL,
+    IDLE,
+    PHASE_NAMES,
+    SEARCH,
+    DockingSupervisor,
+    GeometryConfig,
+    NodeConfig,
+    SupervisorConfig,
+    load_pbvs_config,
+)
+
+pytestmark = pytest.mark.py38
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+DOCK = Pose2D.make(5.0, -3.0, 0.7)
+P_X = -3.25  # pre-dock point in D: opening (-0.75) minus predock_distance (2.5)
+
+
+def fs(belief=DOCK, holding=False, hold_since=None, hold_reason="", rejections=0):
+    """A FilterState as DockFilter.state() would give it."""
+    return FilterState(
+        t=0.0, mode="every_frame", initialised=belief is not None, belief=belief, covariance=None, frozen=False,
+        holding=holding, hold_reason=hold_reason, hold_since=hold_since, last_accepted_t=0.0,
+        consecutive_rejections=rejections, accepted=10, rejected=0, rejected_by_reason={}, ignored=0, pending=0,
+        reinitialisations=0, last_reason="accepted (chi2 1.00)",
+    )
+
+
+def in_dock(x, y, yaw):
+    return DOCK.compose(Pose2D.make(x, y, yaw))
+
+
+def local(p: Pose2D) -> Pose2D:
+    return DOCK.inverse().compose(p)
+
+
+def started(config=None, t=0.0):
+    s = DockingSupervisor(config)
+    assert s.start(t)
+    return s
+
+
+def to_final(s, t=0.0):
+    """Walk a supervisor SEARCH -> APPROACH -> ALIGN -> FINAL with the boat placed where each needs it."""
+    assert s.update(t, in_dock(-8.0, 2.0, 0.0), fs()).phase == APPROACH
+    assert s.update(t + 0.1, in_dock(P_X + 0.1, 0.1, 1.0), fs()).phase == ALIGN
+    assert s.update(t + 0.2, in_dock(P_X + 0.1, 0.1, 0.05), fs()).phase == FINAL
+    return t + 0.2
+
+
+def test_phase_values_match_the_message():
+    with open(os.path.join(ROOT, "msg", "DockingState.msg")) as f:
+        values = dict((m.group(1), int(m.group(2))) for m in re.finditer(r"PHASE_(\w+)=(\d+)", f.read()))
+    assert values == {name: getattr(sup_mod, name) for name in values}
+    assert {v: k for k, v in values.items()} == PHASE_NAMES
+
+
+def test_idle_commands_nothing_until_started():
+    s = DockingSupervisor()
+    out = s.update(0.0, in_dock(-5.0, 0.0, 0.0), fs())
+    assert out.phase == IDLE and out.goal is None and math.isnan(out.distance_error)
+    assert s.start(1.0)
+    assert not s.start(1.5)  # already docking
+    assert s.phase == SEARCH
+
+
+def test_search_turns_in_place_until_the_filter_has_a_belief():
+    s = started()
+    boat = in_dock(-6.0, 1.0, 2.0)
+    out = s.update(0.1, boat, fs(belief=None))
+    assert out.phase == SEARCH
+    assert (out.goal.x, out.goal.y) == pytest.approx((boat.x, boat.y))  # no translation
+    assert out.heading_error == pytest.approx(0.5)
+    assert out.distance_error == pytest.approx(0.0)
+    quiet = started(SupervisorConfig(search_spin=False))
+    assert quiet.update(0.1, boat, fs(belief=None)).goal is None
+
+
+def test_approach_goal_is_the_predock_point_on_the_axis_facing_in():
+    s = started()
+    out = s.update(1.0, in_dock(-8.0, 3.0, 1.0), fs())
+    assert out.phase == APPROACH and out.changed
+    assert local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)
+    assert out.goal.yaw == pytest.approx(DOCK.yaw)
+    assert out.dock == DOCK
+    assert out.dock_T_base == pytest.approx((-8.0, 3.0, 1.0))
+    assert out.distance_error == pytest.approx(math.hypot(-8.0 - P_X, 3.0))
+    assert out.heading_error == pytest.approx(-1.0)
+    assert "approaching" in out.reason
+
+
+def test_align_then_final_then_docked_with_goals():
+    s = started()
+    s.update(0.0, in_dock(-8.0, 0.0, 0.0), fs())
+    out = s.update(0.1, in_dock(P_X + 0.3, 0.1, 1.4), fs())
+    assert out.phase == ALIGN
+    assert local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)
+    # Heading error 20 deg: still aligning.
+    assert s.update(0.2, in_dock(P_X, 0.1, math.radians(20)), fs()).phase == ALIGN
+    out = s.update(0.3, in_dock(P_X, 0.1, math.radians(5)), fs())
+    assert out.phase == FINAL
+    # The carrot: on the axis, 1 m ahead of the boat's projection onto it.
+    assert local(out.goal) == pytest.approx((P_X + 1.0, 0.0, 0.0), abs=1e-9)
+    out = s.update(0.4, in_dock(-0.5, 0.05, 0.0), fs())
+    assert out.phase == FINAL
+    assert local(out.goal) == pytest.approx((0.1, 0.0, 0.0), abs=1e-9)  # saturated at the final goal
+    # Inside, but DOCKED only after the dwell (1 s).
+    assert s.update(1.0, in_dock(-0.1, 0.0, 0.02), fs()).phase == FINAL
+    assert s.update(1.5, in_dock(-0.1, 0.0, 0.02), fs()).phase == FINAL
+    out = s.update(2.01, in_dock(-0.1, 0.0, 0.02), fs())
+    assert out.phase == DOCKED and "docked" in out.reason
+    assert local(out.goal) == pytest.approx((0.1, 0.0, 0.0), abs=1e-9)
+    phases = [(tr.from_phase, tr.to_phase) for tr in s.transitions]
+    assert phases == [(IDLE, SEARCH), (SEARCH, APPROACH), (APPROACH, ALIGN), (ALIGN, FINAL), (FINAL, DOCKED)]
+
+
+def test_docked_needs_the_footprint_inside_and_the_heading():
+    s = started()
+    t = to_final(s)
+    # Rear still 0.05 m outside the opening.
+    for k in range(30):
+        assert s.update(t + 0.1 * k, in_dock(-0.25, 0.0, 0.0), fs()).phase == FINAL
+    # Inside, but 25 deg off.
+    for k in range(30):
+        assert s.update(t + 3 + 0.1 * k, in_dock(0.0, 0.0, math.radians(25)), fs()).phase == FINAL
+
+
+def test_final_falls_back_to_approach_when_misaligned_before_the_commit_line():
+    s = started()
+    t = to_final(s)
+    assert s.commit_x == pytest.approx(-1.25 - math.hypot(0.55, 0.39) - 0.1)
+    off = in_dock(-2.9, 0.7, 0.0)  # drifted 0.7 m off the axis, still outside the commit line
+    assert s.update(t + 0.1, off, fs()).phase == FINAL  # must last 0.5 s
+    out = s.update(t + 0.7, off, fs())
+    assert out.phase == APPROACH and "misaligned" in out.reason
+    assert local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)
+    # And it can come back in.
+    assert s.update(t + 1.0, in_dock(P_X, 0.0, 0.0), fs()).phase == ALIGN
+    assert s.update(t + 1.1, in_dock(P_X, 0.0, 0.0), fs()).phase == FINAL
+
+
+def test_final_does_not_fall_back_once_committed():
+    s = started()
+    t = to_final(s)
+    for k in range(20):
+        out = s.update(t + 0.1 * k, in_dock(-1.6, 0.6, 0.0), fs())
+        assert out.phase == FINAL
+    assert "committed" in out.reason
+
+
+def test_final_pauses_while_estimates_are_rejected():
+    s = started()
+    t = to_final(s)
+    boat = in_dock(-2.0, 0.1, 0.0)
+    out = s.update(t + 0.1, boat, fs(rejections=3))
+    assert out.phase == FINAL and "paused" in out.reason
+    assert out.goal == boat and out.distance_error == pytest.approx(0.0)
+    out = s.update(t + 0.2, boat, fs(rejections=0))
+    assert local(out.goal) == pytest.approx((-1.0, 0.0, 0.0), abs=1e-9)
+
+
+def test_align_falls_back_when_the_boat_drifts_away_from_the_predock_point():
+    s = started()
+    s.update(0.0, in_dock(-8.0, 0.0, 0.0), fs())
+    assert s.update(0.1, in_dock(P_X, 0.2, 1.5), fs()).phase == ALIGN
+    out = s.update(0.2, in_dock(P_X - 1.1, 0.2, 1.5), fs())
+    assert out.phase == APPROACH and "drifted" in out.reason
+
+
+def test_abort_mid_approach():
+    s = started()
+    s.update(0.0, in_dock(-8.0, 2.0, 0.5), fs())
+    assert s.phase == APPROACH
+    assert s.abort(3.0, "abort service called")
+    out = s.update(3.1, in_dock(-7.0, 2.0, 0.5), fs())
+    assert out.phase == ABORTED and out.goal is None
+    assert out.reason == "aborted: abort service called"
+    assert not s.abort(3.2, "again")  # already aborted
+    assert s.update(10.0, in_dock(-7.0, 2.0, 0.5), fs()).phase == ABORTED
+    assert s.start(11.0) and s.phase == SEARCH  # ABORTED -> SEARCH on start
+
+
+def test_aborts_when_the_filter_holds_too_long():
+    s = started()
+    s.update(0.0, in_dock(-8.0, 2.0, 0.5), fs())
+    held = fs(holding=True, hold_since=1.0, hold_reason="stale: no estimate accepted for 3.0 s")
+    assert s.update(15.9, in_dock(-7.0, 2.0, 0.5), held).phase == APPROACH
+    out = s.update(16.1, in_dock(-7.0, 2.0, 0.5), held)
+    assert out.phase == ABORTED and "on hold for 15.1 s" in out.reason and "stale" in out.reason
+
+
+def test_search_and_docking_timeouts_and_lost_belief():
+    s = started(SupervisorConfig(search_timeout=10.0))
+    assert s.update(9.0, in_dock(-8.0, 0.0, 0.0), fs(belief=None)).phase == SEARCH
+    out = s.update(10.5, in_dock(-8.0, 0.0, 0.0), fs(belief=None))
+    assert out.phase == ABORTED and "no dock found" in out.reason
+    s = started(SupervisorConfig(docking_timeout=60.0))
+    s.update(1.0, in_dock(-8.0, 0.0, 0.0), fs())
+    out = s.update(61.0, in_dock(-8.0, 0.0, 0.0), fs())
+    assert out.phase == ABORTED and "within 60 s" in out.reason
+    s = started()
+    s.update(1.0, in_dock(-8.0, 0.0, 0.0), fs())
+    out = s.update(2.0, in_dock(-8.0, 0.0, 0.0), fs(belief=None))
+    assert out.phase == ABORTED and "belief lost" in out.reason
+
+
+def test_missing_odometry_keeps_phase_and_goal():
+    s = started()
+    goal = s.update(0.0, in_dock(-8.0, 0.0, 0.0), fs()).goal
+    out = s.update(0.1, None, fs())
+    assert out.phase == APPROACH and out.goal == goal and "no odometry" in out.reason
+    assert math.isnan(out.distance_error)
+
+
+def test_docked_restarts_into_search():
+    s = started()
+    t = to_final(s)
+    for k in range(12):
+        s.update(t + 0.1 * k + 0.1, in_dock(-0.1, 0.0, 0.0), fs())
+    assert s.phase == DOCKED
+    assert s.start(t + 5.0) and s.phase == SEARCH
+
+
+def test_only_allowed_transitions_exist():
+    forward = [(SEARCH, APPROACH), (APPROACH, ALIGN), (ALIGN, FINAL), (FINAL, DOCKED)]
+    assert set(forward) <= ALLOWED_TRANSITIONS
+    for a, b in ALLOWED_TRANSITIONS:
+        assert b == ABORTED or b == a + 1 or (a, b) in {(ALIGN, APPROACH), (FINAL, APPROACH), (DOCKED, SEARCH),
+                                                        (ABORTED, SEARCH)}
+
+
+def test_supervisor_configuration_is_checked():
+    with pytest.raises(PbvsConfigError, match="commit line"):
+        DockingSupervisor(SupervisorConfig(predock_distance=0.5))
+    with pytest.raises(PbvsConfigError, match="realign_radius"):
+        DockingSupervisor(SupervisorConfig(realign_radius=0.3))
+    with pytest.raises(PbvsConfigError, match="does not fit"):
+        GeometryConfig(hull_width=1.6)
+    with pytest.raises(PbvsConfigError, match="unknown parameter supervisor/predock_distanse"):
+        DockingSupervisor.from_params({"predock_distanse": 3.0})
+    with pytest.raises(PbvsConfigError, match="search_spin must be true or false"):
+        DockingSupervisor.from_params({"search_spin": 1})
+    s = DockingSupervisor.from_params({"predock_distance": 3.0}, {"hull_length": 1.0})
+    assert s.predock_x == pytest.approx(-3.75) and s.geometry.hull.length == 1.0
+
+
+def test_yaml_is_in_step_with_the_code():
+    with open(os.path.join(ROOT, "config", "pbvs.yaml")) as f:
+        params = yaml.safe_load(f)
+    cfg = load_pbvs_config(params)
+    for section, cls in (("filter", FilterConfig), ("supervisor", SupervisorConfig), ("geometry", GeometryConfig),
+                         ("node", NodeConfig)):
+        names = [name for name, _, _, _ in describe_config(cls)]
+        assert sorted(params[section]) == sorted(names), section
+        for name, default, _, _ in describe_config(cls):
+            assert getattr(getattr(cfg, section), name) == pytest.approx(default), "%s/%s" % (section, name)
+    # Every value in the file carries a comment with its unit or meaning.
+    with open(os.path.join(ROOT, "config", "pbvs.yaml")) as f:
+        for line in f:
+            if re.match(r"^\s+\w+:\s*[-\d.]", line):
+                assert "#" in line, line
+    with pytest.raises(PbvsConfigError, match="unknown parameter section"):
+        load_pbvs_config({"filtre": {}})
+    assert load_pbvs_config({}).filter == FilterConfig()
+    assert load_pbvs_config({"use_sim_time": True}).node == NodeConfig()  # stray scalars are the node's business
