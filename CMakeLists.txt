@@ -16,6 +16,7 @@ add_message_files(
   DockPoseEstimate.msg
   ThrustCommand.msg
   DockingState.msg
+  ContactEvent.msg
 )
 
 add_service_files(

@@ -25,7 +25,10 @@ def param(name: str, default=None, kind=None):
 
 
 def run_node(name: str, build, anonymous: bool = False) -> None:
-    """Init the node, call ``build()`` (which wires it), spin; configuration errors exit 1.
+    """Init the node, call ``build()`` (which wires it), then run it; configuration errors exit 1.
+
+    The object ``build()`` returns is run by its ``run()`` method if it has
+    one (a node with its own loop, like the simulator), else by ``rospy.spin()``.
 
     ``build`` reads its parameters and raises :class:`ConfigError` (or a
     library's ValueError subclass) on bad configuration: the node logs one
@@ -33,8 +36,12 @@ def run_node(name: str, build, anonymous: bool = False) -> None:
     """
     rospy.init_node(name, anonymous=anonymous)
     try:
-        build()
+        node = build()
     except ValueError as e:  # ConfigError and the libraries' configuration errors
         rospy.logfatal("%s: %s", rospy.get_name(), e)
         sys.exit(1)
-    rospy.spin()
+    run = getattr(node, "run", None)
+    if callable(run):
+        run()
+    else:
+        rospy.spin()

@@ -1,0 +1,52 @@
+<!-- The stack against the simulated water world, on simulated time:
+     sim_node (T265 topics, /clock), the simulated STM32 on a pseudo-terminal,
+     and controller_node driving it over that pty, exactly as on the boat.
+
+     roslaunch usv_docking sim.launch [seed:=0] [camera:=true] [realtime_factor:=1.0]
+                                      [start:="[6.0, 0.0, 0.0]"] [controller:=true]
+                                      [ns:=/] [frame_prefix:=] [port:=/tmp/usv_docking_sim/stm32]
+
+     Drive it by hand: rosservice call /controller/set_mode MANUAL, then publish
+     geometry_msgs/Twist on /cmd_vel (teleop_twist_keyboard, a joystick, or
+     rostopic pub -r 10 /cmd_vel geometry_msgs/Twist '{linear: {x: 0.3}}').
+     For several boats on one master give each its own ns, frame_prefix and port. -->
+<launch>
+  <arg name="ns" default="/"/>
+  <arg name="frame_prefix" default=""/>
+  <arg name="seed" default="0"/>
+  <arg name="camera" default="true"/>
+  <arg name="realtime_factor" default="1.0"/>
+  <!-- The dock as seen from base_link at start [x m, y m, yaw rad]: 6 m ahead, on its axis. -->
+  <arg name="start" default="[6.0, 0.0, 0.0]"/>
+  <arg name="port" default="/tmp/usv_docking_sim/stm32"/>
+  <arg name="controller" default="true"/>
+
+  <param name="/use_sim_time" value="true"/>
+
+  <group ns="$(arg ns)">
+    <node pkg="usv_docking" type="sim_node" name="sim" output="screen" required="true">
+      <param name="boat_config" value="$(find usv_docking)/config/sim_boat.yaml"/>
+      <param name="world_config" value="$(find usv_docking)/config/sim_world.yaml"/>
+      <param name="seed" value="$(arg seed)"/>
+      <param name="camera" value="$(arg camera)"/>
+      <param name="realtime_factor" value="$(arg realtime_factor)"/>
+      <param name="frame_prefix" value="$(arg frame_prefix)"/>
+      <rosparam param="start_dock_relative" subst_value="true">$(arg start)</rosparam>
+      <remap from="thrust" to="stm32_sim/applied"/>
+    </node>
+
+    <node pkg="usv_docking" type="stm32_sim_node" name="stm32_sim" output="screen">
+      <param name="link_path" value="$(arg port)"/>
+    </node>
+
+    <node if="$(arg controller)" pkg="usv_docking" type="controller_node" name="controller" output="screen">
+      <rosparam command="load" file="$(find usv_docking)/config/frames.yaml"/>
+      <rosparam command="load" file="$(find usv_docking)/config/controller.yaml"/>
+      <param name="base_frame" value="$(arg frame_prefix)base_link"/>
+      <param name="goal_frame" value="$(arg frame_prefix)dock_goal"/>
+      <param name="port" value="$(arg port)"/>
+      <remap from="odom" to="camera/odom/sample"/>
+    </node>
+
+  </group>
+</launch>

@@ -1,0 +1,255 @@
+"""sim_node: the simulated water world, speaking exactly the T265's topics.
+
+One loop, on simulated time: integrate the boat at ``~physics_rate`` (200 Hz)
+with the thruster PWM last received, publish ``/clock``, the VIO odometry at
+200 Hz with its tf, and the fisheye image at 30 Hz. It paces itself to
+``~realtime_factor``; on a busy machine it simply runs slower, and since the
+stack runs on ``/use_sim_time`` nothing else changes.
+
+Publishes (relative names: a namespace keeps boats apart)
+    ``/clock`` (rosgraph_msgs/Clock);
+    ``camera/fisheye1/image_raw`` (sensor_msgs/Image, mono8, 848x800, frame
+    ``camera_fisheye1_optical_frame``), ``camera/fisheye1/camera_info``
+    (``equidistant``, the intrinsics used to render);
+    ``camera/odom/sample`` (nav_msgs/Odometry, ``camera_odom_frame`` ->
+    ``camera_pose_frame``, twist in the child frame, realsense-ros covariance)
+    and its tf; static tf ``camera_pose_frame`` -> ``base_link`` ->
+    ``camera_fisheye1_optical_frame`` from the simulated mount;
+    ground truth, never used by the stack: ``sim/ground_truth/odom`` (base_link
+    in ``sim_world``), ``sim/ground_truth/dock`` (geometry_msgs/PoseStamped),
+    ``sim/contact`` (usv_docking/ContactEvent).
+Subscribes
+    ``thrust`` (usv_docking/ThrustCommand): PWM setpoints [µs], as the STM32
+    applies them (remap to ``stm32_sim/applied``) or straight from a
+    controller; older than ``~thrust_timeout`` (sim time) means neutral.
+Parameters
+    ``~boat_config``, ``~world_config`` (paths; the package's
+    config/sim_boat.yaml and config/sim_world.yaml by default), ``~seed``
+    (int, 0: scene look, dock pose, wind gusts, VIO noise), ``~start_pose``
+    ([x m, y m, yaw rad] of base_link in sim_world, [0, 0, 0]), or
+    ``~start_dock_relative`` ([x m, y m, yaw rad]: start where the dock is
+    seen at this pose from base_link, the label dT; overrides start_pose),
+    ``~realtime_factor`` (1.0; 0 = as fast as possible), ``~physics_rate``
+    (Hz, 200), ``~camera`` (bool, true), ``~thrust_timeout`` (s, 0.5),
+    ``~ground_truth_rate`` (Hz, 50), ``~frame_prefix`` (str, ""; prepended to
+    every frame id, for several boats on one master).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import rospy
+import tf2_ros
+from geometry_msgs.msg import PoseStamped, TransformStamped
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image
+
+from usv_docking.dock_memory import pose_from_param
+from usv_docking.geometry import Transform3D
+from usv_docking.msg import ContactEvent, ThrustCommand
+from usv_docking.nodes.common import ConfigError, param, run_node
+from usv_docking.sim.config import load_boat_config, load_world_config
+from usv_docking.sim.simulation import Simulation
+from usv_docking.sim.world import Scene
+
+NEUTRAL = 1500.0
+
+
+def stamp(t: float) -> rospy.Time:
+    return rospy.Time.from_sec(t)
+
+
+def transform_msg(parent: str, child: str, tf: Transform3D, t: rospy.Time) -> TransformStamped:
+    m = TransformStamped()
+    m.header.stamp = t
+    m.header.frame_id = parent
+    m.child_frame_id = child
+    m.transform.translation.x, m.transform.translation.y, m.transform.translation.z = (float(v) for v in tf.t)
+    q = tf.quaternion()
+    m.transform.rotation.x, m.transform.rotation.y, m.transform.rotation.z, m.transform.rotation.w = q
+    return m
+
+
+class SimNode:
+    def __init__(self):
+        seed = param("seed", 0, int)
+        start = pose_from_param(param("start_pose", [0.0, 0.0, 0.0]), "start_pose")
+        self.rtf = param("realtime_factor", 1.0, float)
+        rate = param("physics_rate", 200.0, float)
+        if not (self.rtf >= 0.0 and math.isfinite(self.rtf)):
+            raise ConfigError("~realtime_factor must be >= 0 (0: as fast as possible), got %r" % self.rtf)
+        if not (rate > 0.0 and math.isfinite(rate)):
+            raise ConfigError("~physics_rate must be > 0 Hz, got %r" % rate)
+        self.dt = 1.0 / rate
+        self.camera = param("camera", True, bool)
+        self.thrust_timeout = param("thrust_timeout", 0.5, float)
+        self.gt_period = 1.0 / param("ground_truth_rate", 50.0, float)
+        prefix = param("frame_prefix", "", str)
+        self.f = {k: prefix + k for k in ("camera_odom_frame", "camera_pose_frame", "base_link",
+                                          "camera_fisheye1_optical_frame", "sim_world")}
+        boat = load_boat_config(param("boat_config", "") or None)
+        world = load_world_config(param("world_config", "") or None)
+        scene = Scene.random(seed, world)
+        relative = param("start_dock_relative", "")
+        if relative != "":
+            # W_T_B = W_T_D * (B_T_D)^-1: start where the dock is seen at `relative`.
+            start = scene.dock_pose.compose(pose_from_param(relative, "start_dock_relative").inverse())
+        self.sim = Simulation(boat, world, scene, start_pose=start, seed=seed, render=self.camera)
+        self.lock = threading.Lock()
+        self.pwm = (NEUTRAL, NEUTRAL)
+        self.pwm_time = -math.inf
+        self.bad_thrust = 0
+        self.clock_pub = rospy.Publisher("/clock", Clock, queue_size=10)
+        self.image_pub = rospy.Publisher("camera/fisheye1/image_raw", Image, queue_size=2)
+        self.info_pub = rospy.Publisher("camera/fisheye1/camera_info", CameraInfo, queue_size=2)
+        self.odom_pub = rospy.Publisher("camera/odom/sample", Odometry, queue_size=50)
+        self.gt_odom_pub = rospy.Publisher("sim/ground_truth/odom", Odometry, queue_size=10)
+        self.gt_dock_pub = rospy.Publisher("sim/ground_truth/dock", PoseStamped, queue_size=1, latch=True)
+        self.contact_pub = rospy.Publisher("sim/contact", ContactEvent, queue_size=20)
+        self.tf = tf2_ros.TransformBroadcaster()
+        self.static_tf = tf2_ros.StaticTransformBroadcaster()
+        rospy.Subscriber("thrust", ThrustCommand, self.on_thrust, queue_size=5)
+        self.info = self.camera_info_msg()
+        rospy.loginfo("sim: seed %d, dock at %s, start %s, realtime factor %s, camera %s",
+                      seed, tuple(round(v, 2) for v in self.sim.dock_pose), tuple(start), self.rtf, self.camera)
+
+    def camera_info_msg(self) -> CameraInfo:
+        ci = self.sim.camera_info()
+        m = CameraInfo()
+        m.header.frame_id = self.f["camera_fisheye1_optical_frame"]
+        m.width, m.height = ci.width, ci.height
+        m.distortion_model = ci.distortion_model
+        m.D, m.K, m.R, m.P = list(ci.D), list(ci.K), list(ci.R), list(ci.P)
+        return m
+
+    def on_thrust(self, msg):
+        left, right = msg.left_pwm, msg.right_pwm
+        if not (math.isfinite(left) and math.isfinite(right)):
+            self.bad_thrust += 1
+            rospy.logwarn_throttle(2.0, "sim: dropped non-finite thrust command (%d so far)" % self.bad_thrust)
+            return
+        with self.lock:
+            self.pwm = (left, right)
+            self.pwm_time = self.sim.t
+
+    # -- publishing --------------------------------------------------------------
+
+    def publish_static(self):
+        m = self.sim.mount
+        t = stamp(self.sim.t)
+        self.static_tf.sendTransform([
+            transform_msg(self.f["camera_pose_frame"], self.f["base_link"], m.base_T_pose.inverse(), t),
+            transform_msg(self.f["base_link"], self.f["camera_fisheye1_optical_frame"], m.base_T_optical, t),
+        ])
+        d = self.sim.dock_pose
+        dock = PoseStamped()
+        dock.header.stamp = t
+        dock.header.frame_id = self.f["sim_world"]
+        tf = Transform3D.from_pose2d(d)
+        dock.pose.position.x, dock.pose.position.y = d.x, d.y
+        (dock.pose.orientation.x, dock.pose.orientation.y,
+         dock.pose.orientation.z, dock.pose.orientation.w) = tf.quaternion()
+        self.gt_dock_pub.publish(dock)
+
+    def publish_odometry(self, sample):
+        t = stamp(sample.time)
+        m = Odometry()
+        m.header.stamp = t
+        m.header.frame_id = self.f["camera_odom_frame"]
+        m.child_frame_id = self.f["camera_pose_frame"]
+        p, q = m.pose.pose.position, m.pose.pose.orientation
+        p.x, p.y, p.z = sample.position
+        q.x, q.y, q.z, q.w = sample.orientation
+        m.twist.twist.linear.x, m.twist.twist.linear.y, m.twist.twist.linear.z = sample.linear_velocity
+        m.twist.twist.angular.x, m.twist.twist.angular.y, m.twist.twist.angular.z = sample.angular_velocity
+        m.pose.covariance = list(sample.pose_covariance)
+        m.twist.covariance = list(sample.twist_covariance)
+        self.odom_pub.publish(m)
+        if sample.is_finite():  # tf2 rejects NaN transforms; the odometry topic still shows the burst
+            tf = TransformStamped()
+            tf.header = m.header
+            tf.child_frame_id = m.child_frame_id
+            tf.transform.translation.x, tf.transform.translation.y, tf.transform.translation.z = sample.position
+            r = tf.transform.rotation
+            r.x, r.y, r.z, r.w = sample.orientation
+            self.tf.sendTransform(tf)
+
+    def publish_image(self, t_img: float, img):
+        t = stamp(t_img)
+        m = Image()
+        m.header.stamp = t
+        m.header.frame_id = self.f["camera_fisheye1_optical_frame"]
+        m.height, m.width = img.shape
+        m.encoding = "mono8"
+        m.is_bigendian = 0
+        m.step = m.width
+        m.data = img.tobytes()
+        self.image_pub.publish(m)
+        self.info.header.stamp = t
+        self.info_pub.publish(self.info)
+
+    def publish_ground_truth(self):
+        t = stamp(self.sim.t)
+        m = Odometry()
+        m.header.stamp = t
+        m.header.frame_id = self.f["sim_world"]
+        m.child_frame_id = self.f["base_link"]
+        tf = self.sim.world_T_base()
+        p, q = m.pose.pose.position, m.pose.pose.orientation
+        p.x, p.y, p.z = (float(v) for v in tf.t)
+        q.x, q.y, q.z, q.w = tf.quaternion()
+        u, v, r = self.sim.true_velocity()
+        m.twist.twist.linear.x, m.twist.twist.linear.y, m.twist.twist.angular.z = u, v, r
+        self.gt_odom_pub.publish(m)
+
+    def publish_contact(self, e):
+        m = ContactEvent()
+        m.header.stamp = stamp(e.time)
+        m.header.frame_id = self.f["sim_world"]
+        m.impact_speed = e.impact_speed
+        m.point.x, m.point.y = e.point
+        m.normal.x, m.normal.y = e.normal
+        m.block = int(e.block)
+        m.depth = e.depth
+        self.contact_pub.publish(m)
+        rospy.loginfo_throttle(1.0, "sim: hull contact at %.2f m/s (block %d)" % (e.impact_speed, e.block))
+
+    # -- the loop ------------------------------------------------------------------
+
+    def run(self):
+        self.clock_pub.publish(Clock(clock=stamp(self.sim.t)))
+        self.publish_static()
+        wall0, sim0 = time.monotonic(), self.sim.t
+        next_gt = 0.0
+        while not rospy.is_shutdown():
+            with self.lock:
+                fresh = self.sim.t - self.pwm_time <= self.thrust_timeout
+                left, right = self.pwm if fresh else (NEUTRAL, NEUTRAL)
+            for e in self.sim.step(left, right, self.dt):
+                self.publish_contact(e)
+            self.clock_pub.publish(Clock(clock=stamp(self.sim.t)))
+            if self.sim.odometry_due():
+                sample = self.sim.sample_odometry()
+                if sample is not None:  # None: a simulated USB dropout
+                    self.publish_odometry(sample)
+            if self.camera and self.sim.image_due():
+                t_img, img = self.sim.render_image()
+                self.publish_image(t_img, img)
+            if self.sim.t >= next_gt:
+                next_gt = self.sim.t + self.gt_period
+                self.publish_ground_truth()
+            if self.rtf > 0.0:
+                ahead = (self.sim.t - sim0) / self.rtf - (time.monotonic() - wall0)
+                if ahead > 0.0:
+                    time.sleep(ahead)
+                elif ahead < -1.0:
+                    # Far behind (a busy machine): stop trying to catch up, the world just runs slower.
+                    wall0, sim0 = time.monotonic(), self.sim.t
+
+
+def main():
+    run_node("sim", SimNode)
