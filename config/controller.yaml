@@ -56,8 +56,8 @@ turn_in_place_angle: 1.0     # [rad] heading error from which surge is 0: turn i
 behind_hysteresis: 0.35      # [rad] goal within this of dead astern: keep the turn direction, no dithering (0 .. 1)
 
 # --- mixer: v = alpha (T_r + T_l), omega = beta (T_r - T_l), T in [-1, 1] (live) ---
-alpha: 0.35                  # [m/s] half the surge speed at full effort on both thrusters (0.01 .. 10)
-beta: 0.5                    # [rad/s] half the yaw rate at full differential effort (0.01 .. 10)
+alpha: 1.1                   # [m/s] half the surge speed at full effort on both thrusters (0.01 .. 10); identified on the simulator: symmetric effort 0.2-0.5 gives 0.53-1.13 m/s (re-identify on the boat)
+beta: 0.6                    # [rad/s] half the yaw rate at full differential effort (0.01 .. 10); identified on the simulator: differential effort 0.2-0.5 gives 0.25-0.57 rad/s
 saturation_policy: "preserve_yaw"  # [-] preserve_yaw (cut surge, keep turning), scale (keep curvature) or clip
 
 # --- PWM to the ESCs, CLIP range (live) ---------------------------------------------

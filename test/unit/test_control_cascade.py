@@ -160,7 +160,8 @@ def test_fault_resets_integrators():
 
 
 def test_mixer_saturation_holds_inner_integrators():
-    ctrl = CascadeController()
+    # A weak boat (small alpha, beta), so the demand saturates the mixer.
+    ctrl = CascadeController(ControllerConfig.default().updated({"alpha": 0.35, "beta": 0.5}))
     outs = [ctrl.step(auto_inputs((3.0, 1.0, 0.0), now=10.0 + 0.02 * k)) for k in range(100)]
     assert all(o.saturated for o in outs[1:])
     # Saturated all along: the inner integrators never moved, so u is what the first cycles gave.
