@@ -20,7 +20,7 @@ PY38 ?= $(firstword $(wildcard $(HOME)/.pyenv/versions/3.8*/bin/python3.8) $(she
 SYS_PATH := /usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 PIP := $(VENV)/bin/pip --disable-pip-version-check -q
 
-.PHONY: all setup links test lint clean distclean help
+.PHONY: all setup links test lint clean distclean help bench-sim bench-control
 
 all: test
 
@@ -71,6 +71,13 @@ links:
 # session, so the last line is its "N passed, N failed" summary.
 test: setup links
 	tools/run_tests.sh $(TEST_ARGS)
+
+# Benchmarks: JSON under bench/results/, one summary line last.
+bench-sim: setup links
+	source tools/env.sh && python bench/bench_sim.py
+
+bench-control: setup links
+	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_control.py
 
 lint: $(VENV)/.stamp
 	$(VENV)/bin/ruff check .
