@@ -1,0 +1,214 @@
+"""The simulator's data-collection explorer, and an offline sim dataset generator.
+
+:class:`Explorer` plays the teleoperator of the paper's collection procedure:
+it drives the boat around the pre-docking area in varied random motions —
+waypoints on the open side of the dock out to ``max_distance``, speeds drawn
+like the paper's data (0.24 ± 0.16 m/s), headings kept within
+``max_dock_bearing`` of the dock so the dock stays in the fisheye's view
+(waypoints away from the dock are reached astern).
+It outputs a cmd_vel-like (v [m/s], ω [rad/s]); time is passed in, no rospy.
+
+:func:`generate` runs it against :class:`~usv_docking.sim.simulation.Simulation`
+in-process (no ROS, so it is fast) and writes scenes with the *same*
+:class:`~usv_docking.dataset.labels.PairLabeler` and
+:class:`~usv_docking.dataset.store.SceneWriter` the live data logger uses, from
+the simulated VIO odometry (drift included), scene after scene until N pairs
+are written. Each scene also records the true label (``true_x``, ``true_y``,
+``true_yaw``) so the label error VIO drift causes can be measured.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Dict, List, Optional, Tuple
+
+import numpy as np
+
+from usv_docking.geometry import Pose2D, relative_pose, wrap_angle
+
+__all__ = ["Explorer", "ExplorerConfig", "generate"]
+
+
+class ExplorerConfig:
+    """Where and how the explorer drives (all in the dock frame D; opening at −x).
+
+    :param min_distance, max_distance: waypoint range from the dock origin [m].
+    :param max_bearing: waypoints within ± this of the dock's −x axis [rad].
+    :param speed_mean, speed_std, speed_min, speed_max: waypoint speed draw [m/s].
+    :param max_dock_bearing: the boat's heading stays within ± this of the
+        bearing to the dock [rad] (the fisheye sees about ±86°).
+    :param yaw_gain: heading-error gain [1/s]; ``max_yaw_rate`` its limit [rad/s].
+    :param reach_radius: a waypoint within this is reached [m]; ``waypoint_timeout`` [s].
+    """
+
+    def __init__(self, min_distance: float = 1.0, max_distance: float = 10.0, max_bearing: float = math.radians(60),
+                 speed_mean: float = 0.24, speed_std: float = 0.16, speed_min: float = 0.05, speed_max: float = 0.6,
+                 max_dock_bearing: float = math.radians(65), yaw_gain: float = 1.0, max_yaw_rate: float = 0.5,
+                 reach_radius: float = 0.4, waypoint_timeout: float = 40.0):
+        self.min_distance = float(min_distance)
+        self.max_distance = float(max_distance)
+        self.max_bearing = float(max_bearing)
+        self.speed_mean, self.speed_std = float(speed_mean), float(speed_std)
+        self.speed_min, self.speed_max = float(speed_min), float(speed_max)
+        self.max_dock_bearing = float(max_dock_bearing)
+        self.yaw_gain, self.max_yaw_rate = float(yaw_gain), float(max_yaw_rate)
+        self.reach_radius, self.waypoint_timeout = float(reach_radius), float(waypoint_timeout)
+        if not 0.0 < self.min_distance < self.max_distance:
+            raise ValueError("explorer needs 0 < min_distance < max_distance")
+
+
+class Explorer:
+    """Random waypoint wandering in front of the dock that keeps the dock in view."""
+
+    def __init__(self, world_T_dock: Pose2D, seed: int = 0, config: Optional[ExplorerConfig] = None):
+        self.dock = world_T_dock
+        self.config = config if config is not None else ExplorerConfig()
+        self.rng = np.random.RandomState(seed)
+        self.waypoint: Optional[Tuple[float, float]] = None
+        self.speed = self.config.speed_mean
+        self.since = 0.0
+
+    def random_start(self) -> Pose2D:
+        """A start pose in the area, facing roughly towards the dock (world frame)."""
+        x, y = self._sample_point()
+        bearing = math.atan2(self.dock.y - y, self.dock.x - x)
+        return Pose2D.make(x, y, bearing + self.rng.uniform(-0.6, 0.6))
+
+    def _sample_point(self) -> Tuple[float, float]:
+        c = self.config
+        r = self.rng.uniform(c.min_distance, c.max_distance)
+        b = self.rng.uniform(-c.max_bearing, c.max_bearing)
+        return self.dock.transform_point(-r * math.cos(b), r * math.sin(b))
+
+    def _new_waypoint(self, t: float) -> None:
+        c = self.config
+        self.waypoint = self._sample_point()
+        self.speed = float(np.clip(self.rng.normal(c.speed_mean, c.speed_std), c.speed_min, c.speed_max))
+        self.since = t
+
+    def command(self, t: float, world_T_base: Pose2D) -> Tuple[float, float]:
+        """(v [m/s], ω [rad/s]) for the boat at ``world_T_base`` at time ``t`` [s]."""
+        c = self.config
+        if (self.waypoint is None or t - self.since > c.waypoint_timeout
+                or math.hypot(self.waypoint[0] - world_T_base.x, self.waypoint[1] - world_T_base.y) < c.reach_radius):
+            self._new_waypoint(t)
+        wx, wy = self.waypoint  # type: ignore[misc]
+        to_wp = math.atan2(wy - world_T_base.y, wx - world_T_base.x)
+        to_dock = math.atan2(self.dock.y - world_T_base.y, self.dock.x - world_T_base.x)
+        # Keep the dock in view: the heading may stray at most max_dock_bearing
+        # from it. A waypoint that lies away from the dock is reached astern,
+        # bow still towards the dock, as a teleoperator backing off would.
+        sign = 1.0
+        off = wrap_angle(to_wp - to_dock)
+        if abs(off) > c.max_dock_bearing:
+            sign = -1.0
+            off = wrap_angle(to_wp + math.pi - to_dock)
+        off = max(-c.max_dock_bearing, min(c.max_dock_bearing, off))
+        err = wrap_angle(to_dock + off - world_T_base.yaw)
+        omega = max(-c.max_yaw_rate, min(c.max_yaw_rate, c.yaw_gain * err))
+        v = sign * self.speed * max(0.0, math.cos(err))
+        return v, omega
+
+
+def generate(out_dir: str, pairs: int, seed: int = 0, pairs_per_scene: int = 400, max_scene_seconds: float = 240.0,
+             boat_yaml: Optional[str] = None, world_yaml: Optional[str] = None, labeler_config: Optional[Dict] = None,
+             progress: bool = True) -> List[str]:
+    """Write a simulated dataset of ``pairs`` image–label pairs into scene folders under ``out_dir``.
+
+    Scene ``k`` uses simulator seed ``seed + k`` (a new dock placement, look
+    and shoreline). The dock pose is marked in the VIO frame at the start,
+    as the paper's operator does; labels then come from VIO, drift included.
+    Returns the scene folders written.
+    """
+    from usv_docking.control.cascade import CascadeController, ControlInputs, ManualCommand, Mode
+    from usv_docking.dataset.labels import LabelerConfig, OdometrySample, PairLabeler
+    from usv_docking.dataset.store import SceneMeta, SceneWriter, next_scene_dir
+    from usv_docking.sim.config import load_boat_config, load_world_config
+    from usv_docking.sim.simulation import Simulation
+    from usv_docking.sim.world import Scene
+
+    try:
+        from tqdm import tqdm
+    except ImportError:  # progress is optional
+        tqdm = None
+
+    boat = load_boat_config(boat_yaml)
+    world = load_world_config(world_yaml)
+    cfg = LabelerConfig.from_dict(labeler_config or {})
+    os.makedirs(out_dir, exist_ok=True)
+    bar = tqdm(total=pairs, desc="sim pairs", unit="pair") if (progress and tqdm is not None) else None
+    written, scenes, k = 0, [], 0
+    dt = 1.0 / 200.0
+    while written < pairs:
+        scene = Scene.random(seed + k, world)
+        explorer = Explorer(scene.dock_pose, seed=seed + k)
+        sim = Simulation(boat, world, scene, start_pose=explorer.random_start(), seed=seed + k)
+        ctrl = CascadeController()
+        mount = Pose2D.make(*sim.mount.base_T_pose.inverse().to_pose2d())  # base_link in camera_pose_frame
+        labeler = PairLabeler(cfg, camera_T_base=mount)
+        writer = None
+        odom = None
+        target = min(pairs_per_scene, pairs - written)
+        kept = 0
+        while kept < target and sim.t < max_scene_seconds:
+            v, w = explorer.command(sim.t, sim.true_pose())
+            out = ctrl.step(ControlInputs(now=sim.t, mode=Mode.MANUAL, manual=ManualCommand(v, w, sim.t)))
+            sim.step(out.pwm_left, out.pwm_right, dt)
+            if sim.odometry_due():
+                s = sim.sample_odometry()
+                if s is not None:
+                    odom = s
+            if writer is None and odom is not None and sim.odometry_origin() is not None:
+                # W (VIO frame) T D = (sim_world T O)^-1 * sim_world T D: the dock marked in VIO.
+                origin = sim.odometry_origin().to_pose2d()
+                dock_vio = relative_pose(origin, scene.dock_pose)
+                labeler.set_dock(dock_vio)
+                meta = SceneMeta(dock_vio, 848, 800, camera_T_base=mount, dock_source="sim_marked_at_start",
+                                 frames={"world": "camera_odom_frame", "base": "base_link"},
+                                 topics={"image": "/camera/fisheye1/image_raw", "odom": "/camera/odom/sample"},
+                                 extra={"sim_seed": seed + k, "generator": "usv_docking.sim.explorer",
+                                        "filters": cfg.to_dict()})
+                path = next_scene_dir(out_dir)
+                writer = SceneWriter(path, meta, extra_columns=("true_x", "true_y", "true_yaw"), fsync_images=False)
+                scenes.append(path)
+            if writer is None or not sim.image_due() or odom is None:
+                continue
+            stamp, img = sim.render_image()
+            sample = OdometrySample(int(round(odom.time * 1e9)), odom.pose2d() if odom.is_finite() else
+                                    Pose2D(math.nan, math.nan, math.nan),
+                                    (odom.linear_velocity[0], odom.linear_velocity[1], odom.angular_velocity[2]),
+                                    list(odom.pose_covariance))
+            res = labeler.process(img, "mono8", int(round(stamp * 1e9)), sample)
+            if res.ok:
+                truth = sim.dock_relative_pose()
+                writer.append(img, res.pair, extras=("%.6f" % truth.x, "%.6f" % truth.y, "%.6f" % truth.yaw))
+                kept += 1
+                if bar is not None:
+                    bar.update(1)
+        if writer is not None:
+            writer.close(counts=labeler.counters.as_dict())
+        written += kept
+        k += 1
+    if bar is not None:
+        bar.close()
+    return scenes
+
+
+def main(argv=None) -> int:
+    """CLI: ``sim_dataset OUT --pairs N [--seed S] [--pairs-per-scene M]``."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="sim_dataset", description=__doc__.split("\n\n")[0])
+    p.add_argument("out", help="dataset folder to write scene_NNN folders into")
+    p.add_argument("--pairs", type=int, default=2000, help="image-label pairs in all [default: 2000]")
+    p.add_argument("--seed", type=int, default=0, help="first scene's simulator seed [default: 0]")
+    p.add_argument("--pairs-per-scene", type=int, default=400, help="pairs per scene [default: 400]")
+    p.add_argument("--boat-config", default=None)
+    p.add_argument("--world-config", default=None)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    a = p.parse_args(argv)
+    scenes = generate(a.out, a.pairs, a.seed, a.pairs_per_scene, boat_yaml=a.boat_config, world_yaml=a.world_config,
+                      progress=not a.quiet)
+    print("sim_dataset: %d scenes in %s" % (len(scenes), a.out))
+    return 0
