@@ -20,7 +20,7 @@ PY38 ?= $(firstword $(wildcard $(HOME)/.pyenv/versions/3.8*/bin/python3.8) $(she
 SYS_PATH := /usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 PIP := $(VENV)/bin/pip --disable-pip-version-check -q
 
-.PHONY: all setup links test lint clean distclean help bench-sim bench-control
+.PHONY: all setup links test lint clean distclean help bench-sim bench-control bench-logger
 
 all: test
 
@@ -78,6 +78,9 @@ bench-sim: setup links
 
 bench-control: setup links
 	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_control.py
+
+bench-logger: setup links
+	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_logger.py
 
 lint: $(VENV)/.stamp
 	$(VENV)/bin/ruff check .

@@ -14,6 +14,12 @@ CASES = [
     ("remembered_dock_node", ["_dock_source:=gps"], "dock source must be one of"),
     ("remembered_dock_node", ["_dock_source:=param", "_dock_pose:=[1.0, 2.0]"], "~dock_pose must be [x, y, yaw]"),
     ("remembered_dock_node", ["_rate:=-3"], "~rate must be >= 0"),
+    ("data_logger_node", ["_slop:=-0.01"], "~slop must be in (0, 1] s"),
+    ("data_logger_node", ["_dock_source:=param"], "~dock_source param needs ~dock_pose"),
+    ("data_logger_node", ["_filters:={max_distanse: 3.0}"], "unknown labeler parameter(s): max_distanse"),
+    ("data_logger_node", ["_filters:={min_yaw: -1.0}"], "min_yaw must be >= 0"),
+    ("data_logger_node", ["_sync_queue_size:=0"], "~sync_queue_size must be an integer >= 1"),
+    ("data_logger_node", ["_output_dir:=/proc/no_such_dir/data"], "cannot be created"),
 ]
 
 
