@@ -80,7 +80,7 @@ supervisor:
   final_pause_rejections: 3      # [-] 0: never
   # DOCKED: footprint inside the area with docked_margin to spare and heading
   # error below docked_heading_tol, continuously for docked_dwell.
-  docked_margin: 0.03            # [m]
+  docked_margin: 0.0             # [m] the trials' rule (footprint fully inside); in the simulator the bow settles 2 cm off the back wall
   docked_heading_tol: 0.26       # [rad] 15 deg (the success rule allows 20)
   docked_dwell: 1.0              # [s]
   # SEARCH: turn in place (goal yaw search_yaw_step ahead, CCW) until the dock

@@ -3,7 +3,7 @@
      and controller_node driving it over that pty, exactly as on the boat.
 
      roslaunch usv_docking sim.launch [seed:=0] [camera:=true] [realtime_factor:=1.0]
-                                      [start:="[6.0, 0.0, 0.0]"] [controller:=true]
+                                      [start:="[6.0, 0.0, 0.0]"] [controller:=true] [dock:=false estimator:=oracle]
                                       [ns:=/] [frame_prefix:=] [port:=/tmp/usv_docking_sim/stm32]
 
      Drive it by hand: rosservice call /controller/set_mode MANUAL, then publish
@@ -20,6 +20,10 @@
   <arg name="start" default="[6.0, 0.0, 0.0]"/>
   <arg name="port" default="/tmp/usv_docking_sim/stm32"/>
   <arg name="controller" default="true"/>
+  <!-- The docking loop: an estimator + pbvs_node, the controller in AUTO, docking starts at once. -->
+  <arg name="dock" default="false"/>
+  <!-- Where dock estimates come from: oracle (ground truth + noise, simulator only). -->
+  <arg name="estimator" default="oracle"/>
 
   <param name="/use_sim_time" value="true"/>
 
@@ -45,8 +49,29 @@
       <param name="base_frame" value="$(arg frame_prefix)base_link"/>
       <param name="goal_frame" value="$(arg frame_prefix)dock_goal"/>
       <param name="port" value="$(arg port)"/>
+      <param name="initial_mode" value="$(eval 'AUTO' if arg('dock') else 'STOP')"/>
       <remap from="odom" to="camera/odom/sample"/>
     </node>
+
+    <group if="$(arg dock)">
+      <node if="$(eval estimator == 'oracle')" pkg="usv_docking" type="oracle_estimator_node" name="estimator"
+            output="screen">
+        <rosparam command="load" file="$(find usv_docking)/config/frames.yaml"/>
+        <param name="seed" value="$(arg seed)"/>
+        <param name="world_frame" value="$(arg frame_prefix)camera_odom_frame"/>
+        <param name="base_frame" value="$(arg frame_prefix)base_link"/>
+      </node>
+      <node pkg="usv_docking" type="pbvs_node" name="pbvs" output="screen">
+        <rosparam command="load" file="$(find usv_docking)/config/frames.yaml"/>
+        <rosparam command="load" file="$(find usv_docking)/config/pbvs.yaml"/>
+        <param name="world_frame" value="$(arg frame_prefix)camera_odom_frame"/>
+        <param name="base_frame" value="$(arg frame_prefix)base_link"/>
+        <param name="node/goal_frame" value="$(arg frame_prefix)dock_goal"/>
+        <param name="node/dock_frame" value="$(arg frame_prefix)dock"/>
+        <param name="node/autostart" value="true"/>
+        <remap from="estimate" to="estimator/estimate"/>
+      </node>
+    </group>
 
   </group>
 </launch>

@@ -159,7 +159,7 @@ class SupervisorConfig:
     turn_clearance: float = config_param(0.1, "m", "room kept between the turning hull and the dock's mouth", 0.0, 5.0)
     final_pause_rejections: int = config_param(3, "-", "FINAL and DOCKED pause (goal = own pose) after this many "
                                                "consecutive rejected estimates (0: never)", 0, 1000)
-    docked_margin: float = config_param(0.03, "m", "DOCKED needs the footprint this far inside the area", 0.0, 0.5)
+    docked_margin: float = config_param(0.0, "m", "DOCKED needs the footprint this far inside the area", 0.0, 0.5)
     docked_heading_tol: float = config_param(0.26, "rad", "DOCKED needs the heading error below this (15 deg)", 0.0,
                                        math.pi, lo_open=True)
     docked_dwell: float = config_param(1.0, "s", "DOCKED conditions must hold this long", 0.0, 60.0)

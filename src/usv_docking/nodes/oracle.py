@@ -1,0 +1,97 @@
+"""oracle_estimator_node: dock estimates from the simulator's ground truth plus noise.
+
+Stands in for the NDPE to separate perception from control in the closed-loop
+trials: the true dock pose relative to the boat, plus Gaussian noise whose
+position sigma grows with distance, expressed in the (drifting) VIO world
+frame exactly as ndpe_node does: W_T_D^ = W_T_B(stamp) * dT^. Simulator only.
+
+Subscribes
+    ``sim/ground_truth/odom`` (nav_msgs/Odometry), ``sim/ground_truth/dock``
+    (geometry_msgs/PoseStamped).
+tf2
+    ``~world_frame`` → ``~base_frame`` at the truth's stamp.
+Publishes
+    ``~estimate`` (usv_docking/DockPoseEstimate), ``model_id`` "oracle".
+Parameters
+    ``~rate`` (Hz, 10), ``~sigma_position`` (m, 0.03), ``~sigma_position_per_m``
+    (m per m of distance, 0.01), ``~sigma_yaw`` (rad, 0.02), ``~seed`` (int, 0),
+    ``~world_frame``, ``~base_frame`` (frames.yaml).
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import rospy
+import tf2_ros
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+
+from usv_docking.geometry import GeometryError, Pose2D, pose2d_from_pose_msg, relative_pose, transform3d_from_pose_msg
+from usv_docking.msg import DockPoseEstimate
+from usv_docking.nodes.common import param, run_node
+
+TF_ERRORS = (tf2_ros.LookupException, tf2_ros.ConnectivityException, tf2_ros.ExtrapolationException)
+
+
+class OracleNode:
+    def __init__(self):
+        self.world_frame = param("world_frame", "camera_odom_frame", str)
+        self.base_frame = param("base_frame", "base_link", str)
+        self.s_pos = param("sigma_position", 0.03, float)
+        self.s_per_m = param("sigma_position_per_m", 0.01, float)
+        self.s_yaw = param("sigma_yaw", 0.02, float)
+        self.rng = np.random.RandomState(param("seed", 0, int))
+        self.lock = threading.Lock()
+        self.truth = None
+        self.dock = None
+        self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(10.0))
+        self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
+        self.pub = rospy.Publisher("~estimate", DockPoseEstimate, queue_size=10)
+        rospy.Subscriber("sim/ground_truth/odom", Odometry, self.on_truth, queue_size=5)
+        rospy.Subscriber("sim/ground_truth/dock", PoseStamped, self.on_dock, queue_size=1)
+        rospy.Timer(rospy.Duration(1.0 / param("rate", 10.0, float)), self.cycle)
+
+    def on_truth(self, msg):
+        with self.lock:
+            self.truth = msg
+
+    def on_dock(self, msg):
+        with self.lock:
+            self.dock = pose2d_from_pose_msg(msg.pose)
+
+    def cycle(self, _event):
+        with self.lock:
+            truth, dock = self.truth, self.dock
+        if truth is None or dock is None:
+            return
+        stamp = truth.header.stamp
+        try:
+            rel = relative_pose(pose2d_from_pose_msg(truth.pose.pose), dock)
+            tf = self.tf_buffer.lookup_transform(self.world_frame, self.base_frame, stamp, rospy.Duration(0.05))
+            world_T_base = transform3d_from_pose_msg(tf.transform).to_pose2d()
+        except TF_ERRORS as e:
+            rospy.logwarn_throttle(5.0, "oracle: no %s at the truth's stamp: %s" % (self.base_frame, e))
+            return
+        except GeometryError as e:
+            rospy.logwarn_throttle(5.0, "oracle: bad pose: %s" % e)
+            return
+        sp = self.s_pos + self.s_per_m * rel.distance()
+        noisy = Pose2D.make(rel.x + self.rng.normal(0, sp), rel.y + self.rng.normal(0, sp),
+                            rel.yaw + self.rng.normal(0, self.s_yaw))
+        world = world_T_base.compose(noisy)
+        m = DockPoseEstimate()
+        m.header.stamp = stamp
+        m.header.frame_id = self.world_frame
+        m.base_frame = self.base_frame
+        m.relative.x, m.relative.y, m.relative.theta = noisy
+        m.world.x, m.world.y, m.world.theta = world
+        m.covariance = [sp * sp, 0, 0, 0, sp * sp, 0, 0, 0, self.s_yaw ** 2]
+        m.latency = max(0.0, (rospy.Time.now() - stamp).to_sec())
+        m.model_id = "oracle"
+        self.pub.publish(m)
+
+
+def main():
+    run_node("oracle_estimator", OracleNode)
