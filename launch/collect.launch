@@ -17,8 +17,8 @@
 
      In the simulator: sim:=true includes sim.launch (simulated T265 topics on /clock and
      its own controller_node on the simulated STM32's pseudo-terminal; drive it by hand as
-     sim.launch says). The automatic explorer is NOT YET here (being built): until the lead
-     wires it, sim:=true collects only what you drive. -->
+     sim.launch says) with the explorer driving: roslaunch usv_docking collect.launch sim:=true seed:=3
+     output_dir:=/tmp/sim_data. -->
 <launch>
   <arg name="output_dir" default="~/usv_docking/data"/>
   <arg name="dock_source" default="first_odometry"/>  <!-- first_odometry | param | service -->
@@ -29,6 +29,7 @@
   <arg name="controller" default="false"/>  <!-- boat only: controller_node on the STM32 serial port -->
   <arg name="port" default="/dev/ttyUSB0"/>
   <arg name="sim" default="false"/>
+  <arg name="seed" default="0"/>  <!-- sim:=true only: the scene -->
 
   <node pkg="usv_docking" type="data_logger_node" name="data_logger" output="screen">
     <rosparam command="load" file="$(find usv_docking)/config/frames.yaml"/>
@@ -51,9 +52,18 @@
     </node>
   </group>
 
-  <!-- Simulator: the water world, simulated T265 and STM32, and its controller.
-       TODO(lead): add the explorer node here (random pre-docking motions, scene after scene). -->
+  <!-- Simulator: the water world, simulated T265 and STM32, its controller in MANUAL, and
+       the explorer driving it. The boat starts docked (the paper's procedure), so the
+       first odometry marks the dock; the explorer backs it out and wanders. One scene per
+       launch (seed:=N places another dock); many scenes in one command: rosrun usv_docking sim_dataset. -->
   <group if="$(arg sim)">
-    <include file="$(find usv_docking)/launch/sim.launch"/>
+    <include file="$(find usv_docking)/launch/sim.launch">
+      <arg name="seed" value="$(arg seed)"/>
+      <arg name="start" value="[0.0, 0.0, 0.0]"/>
+    </include>
+    <node pkg="usv_docking" type="explorer_node" name="explorer" output="screen">
+      <param name="seed" value="$(arg seed)"/>
+    </node>
+    <node pkg="rosservice" type="rosservice" name="manual_mode" args="call --wait /controller/set_mode MANUAL"/>
   </group>
 </launch>
