@@ -1,0 +1,178 @@
+"""docking_trial: one simulated docking, start to outcome, judged on ground truth.
+
+Starts ``sim.launch dock:=true`` (its own master on a free loopback port, so
+trials never share state), watches ``/pbvs/state``, the ground truth and the
+hull contacts, and ends at DOCKED + a settle time, ABORTED, or the timeout.
+Success is the trials' rule: the hull footprint fully inside the 1.5 × 1.5 m
+docking area with heading error ≤ 20°, within the timeout, with no hull contact
+faster than 0.5 m/s. Prints the outcome (and, with ``--json``, a JSON line).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from typing import Dict, List, Optional
+
+SUCCESS_HEADING = math.radians(20.0)
+CONTACT_LIMIT = 0.5  # [m/s]
+
+
+def free_port() -> int:
+    with contextlib.closing(socket.socket(socket.AF_INET, socket.SOCK_STREAM)) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run_trial(seed: int, start: List[float], estimator: str = "oracle", timeout: float = 120.0,
+              realtime_factor: float = 1.0, camera: Optional[bool] = None, settle: float = 3.0,
+              extra_args: Optional[List[str]] = None, wall_limit: float = 600.0) -> Dict:
+    """Run one docking trial in a fresh master; returns the outcome as a dict."""
+    port = free_port()
+    env = dict(os.environ, ROS_MASTER_URI="http://localhost:%d" % port, ROS_IP="127.0.0.1", ROS_HOSTNAME="localhost")
+    home = env.get("ROS_HOME", os.path.expanduser("~/.ros"))
+    if camera is None:
+        camera = estimator != "oracle"
+    args = ["roslaunch", "-p", str(port), "usv_docking", "sim.launch", "dock:=true", "estimator:=" + estimator,
+            "seed:=%d" % seed, "start:=[%s]" % ", ".join("%.4f" % v for v in start),
+            "camera:=%s" % ("true" if camera else "false"), "realtime_factor:=%g" % realtime_factor,
+            "port:=%s" % os.path.join(home, "trial_%d" % port, "tty")] + list(extra_args or [])
+    log = open(os.path.join(home, "trial_%d.log" % port), "w")
+    launch = subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        return _watch(env, timeout, settle, wall_limit, seed, start, estimator)
+    finally:
+        launch.terminate()
+        try:
+            launch.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            launch.kill()
+        log.close()
+
+
+def _watch(env, timeout, settle, wall_limit, seed, start, estimator) -> Dict:
+    os.environ.update({k: env[k] for k in ("ROS_MASTER_URI", "ROS_IP", "ROS_HOSTNAME")})
+    import rospy
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Odometry
+
+    from usv_docking.geometry import pose2d_from_pose_msg, relative_pose, wrap_angle
+    from usv_docking.msg import ContactEvent, DockingState
+    from usv_docking.pbvs.success import inside_docking_area
+
+    names = {DockingState.PHASE_IDLE: "IDLE", DockingState.PHASE_SEARCH: "SEARCH",
+             DockingState.PHASE_APPROACH: "APPROACH", DockingState.PHASE_ALIGN: "ALIGN",
+             DockingState.PHASE_FINAL: "FINAL", DockingState.PHASE_DOCKED: "DOCKED",
+             DockingState.PHASE_ABORTED: "ABORTED"}
+    lock = threading.Lock()
+    st: Dict = {"phases": [], "contacts": [], "path": [], "state": None}
+    wall0 = time.monotonic()
+    while True:  # the master comes up with roslaunch
+        try:
+            rospy.init_node("docking_trial", anonymous=True, disable_signals=True)
+            break
+        except Exception:  # noqa: BLE001 — master not up yet; rospy raises several kinds
+            if time.monotonic() - wall0 > 60:
+                raise
+            time.sleep(0.5)
+
+    def on_state(m):
+        with lock:
+            st["state"] = m
+            if not st["phases"] or st["phases"][-1] != names[m.phase]:
+                st["phases"].append(names[m.phase])
+
+    def on_truth(m):
+        with lock:
+            st["truth"] = (m.header.stamp.to_sec(), pose2d_from_pose_msg(m.pose.pose))
+            if not st["path"] or m.header.stamp.to_sec() - st["path"][-1][0] >= 0.5:
+                p = st["truth"][1]
+                st["path"].append((m.header.stamp.to_sec(), p.x, p.y, p.yaw))
+
+    subs = [rospy.Subscriber("/pbvs/state", DockingState, on_state, queue_size=50),
+            rospy.Subscriber("/sim/contact", ContactEvent, lambda m: st["contacts"].append(m.impact_speed),
+                             queue_size=50),
+            rospy.Subscriber("/sim/ground_truth/odom", Odometry, on_truth, queue_size=5),
+            rospy.Subscriber("/sim/ground_truth/dock", PoseStamped,
+                             lambda m: st.update(dock=pose2d_from_pose_msg(m.pose)), queue_size=1)]
+    t0 = None
+    end_at = None
+    outcome = "timeout"
+    while time.monotonic() - wall0 < wall_limit:
+        time.sleep(0.1)
+        with lock:
+            truth = st.get("truth")
+            phase = st["phases"][-1] if st["phases"] else None
+        if truth is None:
+            continue
+        if t0 is None:
+            t0 = truth[0]
+        t = truth[0] - t0
+        if end_at is None and phase in ("DOCKED", "ABORTED"):
+            end_at = t
+            outcome = phase.lower()
+        if end_at is not None and t >= end_at + settle:
+            break
+        if end_at is None and t > timeout:
+            break
+    for s in subs:
+        s.unregister()
+    with lock:
+        truth, dock, state = st.get("truth"), st.get("dock"), st["state"]
+    result = {"seed": seed, "start": list(start), "estimator": estimator, "outcome": outcome,
+              "phases": st["phases"], "time_to_dock_s": end_at if outcome == "docked" else None,
+              "contacts": len(st["contacts"]), "max_contact_speed": max(st["contacts"], default=0.0),
+              "contacts_over_limit": sum(1 for c in st["contacts"] if c > CONTACT_LIMIT),
+              "accepted_estimates": state.accepted_estimates if state else 0,
+              "rejected_estimates": state.rejected_estimates if state else 0,
+              "path": st["path"], "wall_s": time.monotonic() - wall0}
+    if truth is not None and dock is not None:
+        rel = relative_pose(dock, truth[1])  # the boat in the dock frame
+        inside = inside_docking_area(truth[1], dock)
+        result.update(final_pos_err_m=math.hypot(rel.x, rel.y), final_x_m=rel.x, final_y_m=rel.y,
+                      final_yaw_err_deg=math.degrees(abs(wrap_angle(rel.yaw))), inside_area=bool(inside),
+                      dock=list(dock))
+        result["success"] = bool(inside and abs(wrap_angle(rel.yaw)) <= SUCCESS_HEADING
+                                 and end_at is not None and end_at <= timeout
+                                 and result["contacts_over_limit"] == 0)
+    else:
+        result["success"] = False
+    rospy.signal_shutdown("trial done")
+    return result
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="docking_trial", description=__doc__.split("\n\n")[0])
+    p.add_argument("--seed", type=int, default=0, help="simulator seed (scene, dock, gusts, VIO) [0]")
+    p.add_argument("--start", type=float, nargs=3, default=[6.0, 1.0, 0.4], metavar=("X", "Y", "YAW"),
+                   help="the dock seen from base_link at start [m m rad] [6 1 0.4]")
+    p.add_argument("--estimator", default="oracle", help="dock estimates: oracle [oracle]")
+    p.add_argument("--timeout", type=float, default=120.0, help="simulated seconds to dock [120]")
+    p.add_argument("--realtime-factor", type=float, default=1.0, help="simulator pacing [1]")
+    p.add_argument("--json", action="store_true", help="also print the outcome as one JSON line")
+    a = p.parse_args(argv)
+    r = run_trial(a.seed, a.start, a.estimator, a.timeout, a.realtime_factor)
+    if "final_pos_err_m" in r:
+        print("docking_trial: %s — %s in %s s; final %.2f m from the dock pose (%.2f m off the axis), "
+              "heading error %.1f deg; %d contacts (max %.2f m/s); estimates %d accepted, %d rejected"
+              % ("SUCCESS" if r["success"] else "FAILURE", r["outcome"],
+                 "%.1f" % r["time_to_dock_s"] if r["time_to_dock_s"] is not None else "-",
+                 r["final_pos_err_m"], r["final_y_m"], r["final_yaw_err_deg"], r["contacts"],
+                 r["max_contact_speed"], r["accepted_estimates"], r["rejected_estimates"]))
+    else:
+        print("docking_trial: FAILURE — no ground truth received (%s)" % r["outcome"])
+    if a.json:
+        print(json.dumps({k: v for k, v in r.items() if k != "path"}))
+    return 0 if r["success"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
