@@ -94,6 +94,7 @@ def node_loop_once(env):
     """Start sim.launch under a fresh master; return command periods [ms] and the link's RTT."""
     import rospy
     from diagnostic_msgs.msg import DiagnosticArray
+
     from usv_docking.msg import ThrustCommand
 
     port = os.path.join(env["ROS_HOME"], "bench_control", "tty")

@@ -68,7 +68,7 @@ supervisor:
   # final goal, final_goal_inset inside D (the controller stops within its
   # arrival radius short of the goal; the hull has 0.2 m to spare fore and aft).
   final_lookahead: 1.0           # [m]
-  final_goal_inset: 0.1          # [m]
+  final_goal_inset: 0.0          # [m] the area centre: controller_node creeps onto its goal, and wind or coasting can only push the hull further in
   # FINAL -> APPROACH if, before the commit line, the boat is this far off the
   # axis or this far off the dock's heading for final_misalign_time.
   final_max_lateral: 0.55        # [m]

@@ -3,7 +3,7 @@
      and controller_node driving it over that pty, exactly as on the boat.
 
      roslaunch usv_docking sim.launch [seed:=0] [camera:=true] [realtime_factor:=1.0]
-                                      [start:="[6.0, 0.0, 0.0]"] [controller:=true] [dock:=false estimator:=oracle]
+                                      [start:="[6.0, 0.0, 0.0]"] [controller:=true] [dock:=false estimator:=oracle|open_loop] [wind_speed:=-1]
                                       [ns:=/] [frame_prefix:=] [port:=/tmp/usv_docking_sim/stm32]
 
      Drive it by hand: rosservice call /controller/set_mode MANUAL, then publish
@@ -19,11 +19,15 @@
   <!-- The dock as seen from base_link at start [x m, y m, yaw rad]: 6 m ahead, on its axis. -->
   <arg name="start" default="[6.0, 0.0, 0.0]"/>
   <arg name="port" default="/tmp/usv_docking_sim/stm32"/>
+  <!-- Mean wind [m/s]; negative keeps config/sim_world.yaml's (3.36 m/s, the paper's trials). -->
+  <arg name="wind_speed" default="-1"/>
   <arg name="controller" default="true"/>
   <!-- The docking loop: an estimator + pbvs_node, the controller in AUTO, docking starts at once. -->
   <arg name="dock" default="false"/>
   <!-- Where dock estimates come from: oracle (ground truth + noise, simulator only). -->
   <arg name="estimator" default="oracle"/>
+  <!-- open_loop estimator: metres travelled since the dock was marked (sets the VIO drift it carries). -->
+  <arg name="excursion" default="60.0"/>
 
   <param name="/use_sim_time" value="true"/>
 
@@ -35,6 +39,7 @@
       <param name="camera" value="$(arg camera)"/>
       <param name="realtime_factor" value="$(arg realtime_factor)"/>
       <param name="frame_prefix" value="$(arg frame_prefix)"/>
+      <param name="wind_speed" value="$(arg wind_speed)"/>
       <rosparam param="start_dock_relative" subst_value="true">$(arg start)</rosparam>
       <remap from="thrust" to="stm32_sim/applied"/>
     </node>
@@ -54,8 +59,11 @@
     </node>
 
     <group if="$(arg dock)">
-      <node if="$(eval estimator == 'oracle')" pkg="usv_docking" type="oracle_estimator_node" name="estimator"
-            output="screen">
+      <node if="$(eval estimator in ('oracle', 'open_loop'))" pkg="usv_docking" type="oracle_estimator_node"
+            name="estimator" output="screen">
+        <param name="mode" value="$(arg estimator)"/>
+        <param name="excursion" value="$(arg excursion)"/>
+        <param name="boat_config" value="$(find usv_docking)/config/sim_boat.yaml"/>
         <rosparam command="load" file="$(find usv_docking)/config/frames.yaml"/>
         <param name="seed" value="$(arg seed)"/>
         <param name="world_frame" value="$(arg frame_prefix)camera_odom_frame"/>

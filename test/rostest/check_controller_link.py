@@ -16,6 +16,7 @@ from geometry_msgs.msg import TransformStamped
 from nav_msgs.msg import Odometry
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
+
 from usv_docking.msg import ThrustCommand
 from usv_docking.srv import SetMode
 

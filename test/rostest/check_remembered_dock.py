@@ -12,9 +12,9 @@ import rospy
 import rostest
 from nav_msgs.msg import Odometry
 from std_srvs.srv import Trigger
-from usv_docking.msg import DockPoseEstimate
 
 from usv_docking.geometry import quaternion_from_yaw
+from usv_docking.msg import DockPoseEstimate
 
 ODOM = "/camera/odom/sample"
 EST = "/remembered_dock/estimate"

@@ -52,9 +52,13 @@ DOCK = Pose2D.make(5.0, -3.0, 0.7)  # true W_T_D, turned so no axis is special
 
 
 class GoToGoal:
-    """Turn toward the goal, drive (slowing inside 1.5 m), turn to the goal yaw within 0.2 m."""
+    """Turn toward the goal, drive (slowing inside 1.5 m), turn to the goal yaw within 0.05 m.
 
-    arrival, hysteresis, slowdown, v_min = 0.2, 0.1, 1.5, 0.05
+    Like controller_node, which creeps onto its goal inside its arrival radius
+    rather than stopping short of it.
+    """
+
+    arrival, hysteresis, slowdown, v_min = 0.05, 0.05, 1.5, 0.05
     full_speed_angle, turn_in_place_angle, k_yaw = 0.35, 1.0, 1.5
 
     def __init__(self) -> None:

@@ -123,13 +123,14 @@ def test_align_then_final_then_docked_with_goals():
     assert local(out.goal) == pytest.approx((P_X + 1.0, 0.0, 0.0), abs=1e-9)
     out = s.update(0.4, in_dock(-0.5, 0.05, 0.0), fs())
     assert out.phase == FINAL
-    assert local(out.goal) == pytest.approx((0.1, 0.0, 0.0), abs=1e-9)  # saturated at the final goal
+    inset = s.config.final_goal_inset
+    assert local(out.goal) == pytest.approx((inset, 0.0, 0.0), abs=1e-9)  # saturated at the final goal
     # Inside, but DOCKED only after the dwell (1 s).
     assert s.update(1.0, in_dock(-0.1, 0.0, 0.02), fs()).phase == FINAL
     assert s.update(1.5, in_dock(-0.1, 0.0, 0.02), fs()).phase == FINAL
     out = s.update(2.01, in_dock(-0.1, 0.0, 0.02), fs())
     assert out.phase == DOCKED and "docked" in out.reason
-    assert local(out.goal) == pytest.approx((0.1, 0.0, 0.0), abs=1e-9)
+    assert local(out.goal) == pytest.approx((inset, 0.0, 0.0), abs=1e-9)
     phases = [(tr.from_phase, tr.to_phase) for tr in s.transitions]
     assert phases == [(IDLE, SEARCH), (SEARCH, APPROACH), (APPROACH, ALIGN), (ALIGN, FINAL), (FINAL, DOCKED)]
 

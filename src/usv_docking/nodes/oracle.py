@@ -1,9 +1,16 @@
-"""oracle_estimator_node: dock estimates from the simulator's ground truth plus noise.
+"""oracle_estimator_node: dock estimates from the simulator's ground truth (oracle, open loop).
 
 Stands in for the NDPE to separate perception from control in the closed-loop
 trials: the true dock pose relative to the boat, plus Gaussian noise whose
 position sigma grows with distance, expressed in the (drifting) VIO world
 frame exactly as ndpe_node does: W_T_D^ = W_T_B(stamp) * dT^. Simulator only.
+
+With ``~mode: open_loop`` it is instead the baseline the paper argues visual
+servoing beats: the dock pose is remembered once in the VIO frame, carrying the
+drift VIO accumulated since the boat left the dock (``~excursion`` metres
+travelled, at the simulated T265's ``vio.distance_drift`` per metre and
+``vio.yaw_random_walk``), then followed through the drifting odometry with no
+look at the dock again: dT^ = (W_T_B)^-1 * W_T_D(remembered).
 
 Subscribes
     ``sim/ground_truth/odom`` (nav_msgs/Odometry), ``sim/ground_truth/dock``
@@ -15,11 +22,14 @@ Publishes
 Parameters
     ``~rate`` (Hz, 10), ``~sigma_position`` (m, 0.03), ``~sigma_position_per_m``
     (m per m of distance, 0.01), ``~sigma_yaw`` (rad, 0.02), ``~seed`` (int, 0),
+    ``~mode`` (oracle | open_loop), ``~excursion`` (m, 60), ``~boat_config``
+    (the simulator's boat YAML, for its VIO drift rates),
     ``~world_frame``, ``~base_frame`` (frames.yaml).
 """
 
 from __future__ import annotations
 
+import math
 import threading
 
 import numpy as np
@@ -30,7 +40,8 @@ from nav_msgs.msg import Odometry
 
 from usv_docking.geometry import GeometryError, Pose2D, pose2d_from_pose_msg, relative_pose, transform3d_from_pose_msg
 from usv_docking.msg import DockPoseEstimate
-from usv_docking.nodes.common import param, run_node
+from usv_docking.nodes.common import ConfigError, param, run_node
+from usv_docking.sim.config import load_boat_config
 
 TF_ERRORS = (tf2_ros.LookupException, tf2_ros.ConnectivityException, tf2_ros.ExtrapolationException)
 
@@ -43,6 +54,16 @@ class OracleNode:
         self.s_per_m = param("sigma_position_per_m", 0.01, float)
         self.s_yaw = param("sigma_yaw", 0.02, float)
         self.rng = np.random.RandomState(param("seed", 0, int))
+        self.mode = param("mode", "oracle", str)
+        if self.mode not in ("oracle", "open_loop"):
+            raise ConfigError("~mode must be oracle or open_loop, got %r" % self.mode)
+        self.remembered = None
+        if self.mode == "open_loop":
+            vio = load_boat_config(param("boat_config", "") or None).vio
+            excursion = param("excursion", 60.0, float)
+            # 1-sigma drift after `excursion` m at ~0.24 m/s (the paper's mean speed).
+            self.drift_pos = vio.distance_drift * excursion
+            self.drift_yaw = vio.yaw_random_walk * math.sqrt(excursion / 0.24)
         self.lock = threading.Lock()
         self.truth = None
         self.dock = None
@@ -77,10 +98,23 @@ class OracleNode:
         except GeometryError as e:
             rospy.logwarn_throttle(5.0, "oracle: bad pose: %s" % e)
             return
-        sp = self.s_pos + self.s_per_m * rel.distance()
-        noisy = Pose2D.make(rel.x + self.rng.normal(0, sp), rel.y + self.rng.normal(0, sp),
-                            rel.yaw + self.rng.normal(0, self.s_yaw))
-        world = world_T_base.compose(noisy)
+        if self.mode == "open_loop":
+            if self.remembered is None:
+                true_dock = world_T_base.compose(rel)  # where the dock is in the VIO frame now
+                self.remembered = Pose2D.make(true_dock.x + self.rng.normal(0, self.drift_pos),
+                                              true_dock.y + self.rng.normal(0, self.drift_pos),
+                                              true_dock.yaw + self.rng.normal(0, self.drift_yaw))
+                rospy.loginfo("oracle: open loop, dock remembered with %.2f m / %.2f deg of drift",
+                              math.hypot(self.remembered.x - true_dock.x, self.remembered.y - true_dock.y),
+                              math.degrees(self.remembered.yaw - true_dock.yaw))
+            world = self.remembered
+            noisy = relative_pose(world_T_base, world)
+            sp = 0.02
+        else:
+            sp = self.s_pos + self.s_per_m * rel.distance()
+            noisy = Pose2D.make(rel.x + self.rng.normal(0, sp), rel.y + self.rng.normal(0, sp),
+                                rel.yaw + self.rng.normal(0, self.s_yaw))
+            world = world_T_base.compose(noisy)
         m = DockPoseEstimate()
         m.header.stamp = stamp
         m.header.frame_id = self.world_frame
@@ -89,7 +123,7 @@ class OracleNode:
         m.world.x, m.world.y, m.world.theta = world
         m.covariance = [sp * sp, 0, 0, 0, sp * sp, 0, 0, 0, self.s_yaw ** 2]
         m.latency = max(0.0, (rospy.Time.now() - stamp).to_sec())
-        m.model_id = "oracle"
+        m.model_id = self.mode
         self.pub.publish(m)
 
 

@@ -31,12 +31,14 @@ Parameters
     seen at this pose from base_link, the label dT; overrides start_pose),
     ``~realtime_factor`` (1.0; 0 = as fast as possible), ``~physics_rate``
     (Hz, 200), ``~camera`` (bool, true), ``~thrust_timeout`` (s, 0.5),
-    ``~ground_truth_rate`` (Hz, 50), ``~frame_prefix`` (str, ""; prepended to
+    ``~ground_truth_rate`` (Hz, 50), ``~wind_speed`` (m/s, the YAML's mean when
+    unset or negative; gusts scale with it), ``~frame_prefix`` (str, ""; prepended to
     every frame id, for several boats on one master).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -93,6 +95,10 @@ class SimNode:
                                           "camera_fisheye1_optical_frame", "sim_world")}
         boat = load_boat_config(param("boat_config", "") or None)
         world = load_world_config(param("world_config", "") or None)
+        wind = param("wind_speed", -1.0, float)
+        if wind >= 0.0:  # a trial's wind, overriding the YAML's mean (gusts scale with it)
+            gust = world.wind.gust_std * (wind / world.wind.mean_speed) if world.wind.mean_speed > 0 else 0.3 * wind
+            world = dataclasses.replace(world, wind=dataclasses.replace(world.wind, mean_speed=wind, gust_std=gust))
         scene = Scene.random(seed, world)
         relative = param("start_dock_relative", "")
         if relative != "":

@@ -149,7 +149,7 @@ class SupervisorConfig:
     align_lateral_tol: float = config_param(0.4, "m", "ALIGN -> FINAL within this of the axis", 0.0, 5.0, lo_open=True)
     final_lookahead: float = config_param(1.0, "m", "FINAL carrot this far ahead of the boat along the axis", 0.0, 10.0,
                                     lo_open=True)
-    final_goal_inset: float = config_param(0.1, "m", "final goal this far inside D along x (controller stops short)",
+    final_goal_inset: float = config_param(0.0, "m", "final goal this far inside D along x (controller stops short)",
                                      -0.5, 0.5)
     final_max_lateral: float = config_param(0.55, "m", "FINAL -> APPROACH beyond this off the axis (before commit)",
                                       0.0, 5.0, lo_open=True)

@@ -1,0 +1,189 @@
+"""The one NDPE image preprocessing, shared by training, evaluation and the ndpe node.
+
+Pipeline (the paper: "cropped and resized to a 224 x 224 monochrome image using OpenCV")::
+
+    image (H, W) uint8 mono8          the T265 fisheye: 848 x 800
+      -> grey                         3-channel input only: cv2 BGR/RGB -> grey
+      -> centre crop to a square      side min(H, W): the central 800 x 800 of 848 x 800,
+                                      i.e. columns 24 .. 823 (24 px lost on each side)
+      -> resize to size x size        cv2.resize(..., interpolation=cv2.INTER_AREA): 800 -> 224
+      -> float32 / 255                [0, 1]
+      -> (v - mean) / std             fixed constants stored in the checkpoint
+
+The first three steps (:func:`crop_resize`) stay in uint8, so training caches
+their output once per dataset (224 x 224 bytes per image) and an epoch never
+decodes a PNG; :func:`normalize` is the cheap last step, applied per batch.
+:func:`preprocess` is both together, for one image at inference time. All three
+are the same function objects in :mod:`~usv_docking.ndpe.train`,
+:mod:`~usv_docking.ndpe.evaluate` and :mod:`~usv_docking.ndpe.infer` (a test
+asserts it), so the node can never drift from what the model was trained on.
+
+This module imports numpy and OpenCV only (no torch, no rospy).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Dict, Mapping, Optional
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "NdpeError",
+    "PreprocessError",
+    "PreprocessParams",
+    "ENCODINGS",
+    "to_grey",
+    "crop_resize",
+    "normalize",
+    "preprocess",
+]
+
+
+class NdpeError(Exception):
+    """Anything the NDPE cannot use: a bad image, a missing / corrupt / mismatched checkpoint, a bad config."""
+
+
+class PreprocessError(NdpeError):
+    """An image of the wrong dtype, shape or encoding for the NDPE preprocessing."""
+
+
+#: Encodings (sensor_msgs/Image names) accepted by :func:`to_grey`, with their channel count.
+ENCODINGS = {"mono8": 1, "8UC1": 1, "bgr8": 3, "rgb8": 3, "bgra8": 4, "rgba8": 4}
+
+#: ImageNet's RGB mean / std averaged over the channels: the grey input the
+#: summed-RGB first conv of torchvision's pretrained VGG-19 expects.
+IMAGENET_GREY_MEAN = 0.449
+IMAGENET_GREY_STD = 0.226
+
+
+@dataclasses.dataclass(frozen=True)
+class PreprocessParams:
+    """Preprocessing constants, serialised into every checkpoint.
+
+    :param size: side of the square network input [px] (the paper: 224).
+    :param crop: ``"center_square"``: the central ``min(H, W)`` square (the only crop implemented).
+    :param mean: subtracted after scaling to [0, 1] (unitless).
+    :param std: divided by after subtracting the mean (unitless, > 0).
+    :param interpolation: OpenCV resize method name; ``"area"`` (cv2.INTER_AREA).
+    """
+
+    size: int = 224
+    crop: str = "center_square"
+    mean: float = IMAGENET_GREY_MEAN
+    std: float = IMAGENET_GREY_STD
+    interpolation: str = "area"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.size, int) or isinstance(self.size, bool) or not 8 <= self.size <= 4096:
+            raise PreprocessError("preprocess size must be an integer in [8, 4096], got %r" % (self.size,))
+        if self.crop != "center_square":
+            raise PreprocessError("unknown crop %r (known: 'center_square')" % (self.crop,))
+        if self.interpolation not in _INTERPOLATIONS:
+            raise PreprocessError(
+                "unknown interpolation %r (known: %s)" % (self.interpolation, ", ".join(sorted(_INTERPOLATIONS)))
+            )
+        if not (isinstance(self.mean, (int, float)) and math.isfinite(self.mean)):
+            raise PreprocessError("preprocess mean must be a finite number, got %r" % (self.mean,))
+        if not (isinstance(self.std, (int, float)) and math.isfinite(self.std) and self.std > 0):
+            raise PreprocessError("preprocess std must be a finite number > 0, got %r" % (self.std,))
+
+    def to_dict(self) -> Dict[str, Any]:
+        """Plain mapping (for the checkpoint and JSON)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Optional[Mapping[str, Any]]) -> "PreprocessParams":
+        """Inverse of :meth:`to_dict`; unknown or bad keys raise :class:`PreprocessError`."""
+        if not isinstance(d, Mapping):
+            raise PreprocessError("preprocessing parameters must be a mapping, got %r" % (type(d).__name__,))
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise PreprocessError("unknown preprocessing parameter(s): %s" % ", ".join(unknown))
+        try:
+            return cls(**dict(d))
+        except TypeError as e:
+            raise PreprocessError("bad preprocessing parameters %r: %s" % (dict(d), e)) from e
+
+
+_INTERPOLATIONS = {"area": cv2.INTER_AREA, "linear": cv2.INTER_LINEAR}
+
+
+def to_grey(image: Any, encoding: Optional[str] = None) -> np.ndarray:
+    """A 2-D uint8 grey view or copy of ``image``.
+
+    :param image: (H, W) uint8, or (H, W, C) uint8 with C = 1, 3 or 4.
+    :param encoding: the ROS encoding if known (``mono8``, ``bgr8``, ``rgb8``, ...);
+        None assumes mono for 1 channel and OpenCV's BGR order for 3 / 4.
+    :raises PreprocessError: wrong type, dtype, shape or an unsupported encoding.
+    """
+    if not isinstance(image, np.ndarray):
+        raise PreprocessError("image must be a numpy array, got %s" % type(image).__name__)
+    if image.dtype != np.uint8:
+        raise PreprocessError("image must be uint8 (mono8), got dtype %s" % image.dtype)
+    if encoding is not None:
+        if encoding not in ENCODINGS:
+            raise PreprocessError("unsupported image encoding %r (supported: %s)" % (encoding, ", ".join(ENCODINGS)))
+        channels = 1 if image.ndim == 2 else (image.shape[2] if image.ndim == 3 else -1)
+        if channels != ENCODINGS[encoding]:
+            raise PreprocessError(
+                "encoding %s needs %d channel(s), image has shape %s" % (encoding, ENCODINGS[encoding], image.shape)
+            )
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim == 2:
+        grey = image
+    elif image.ndim == 3 and image.shape[2] in (3, 4):
+        rgb = encoding is not None and encoding.startswith("rgb")
+        if image.shape[2] == 3:
+            grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY if rgb else cv2.COLOR_BGR2GRAY)
+        else:
+            grey = cv2.cvtColor(image, cv2.COLOR_RGBA2GRAY if rgb else cv2.COLOR_BGRA2GRAY)
+    else:
+        raise PreprocessError("image must be (H, W) or (H, W, 1|3|4), got shape %s" % (image.shape,))
+    if grey.shape[0] < 8 or grey.shape[1] < 8:
+        raise PreprocessError("image is too small: %dx%d" % (grey.shape[1], grey.shape[0]))
+    return grey
+
+
+def crop_resize(image: Any, params: PreprocessParams, encoding: Optional[str] = None) -> np.ndarray:
+    """Grey, centre-crop to a square and resize: the cacheable uint8 part of the preprocessing.
+
+    :returns: (size, size) uint8, C-contiguous.
+    :raises PreprocessError: see :func:`to_grey`.
+    """
+    grey = to_grey(image, encoding)
+    h, w = grey.shape
+    s = min(h, w)
+    y0, x0 = (h - s) // 2, (w - s) // 2
+    square = grey[y0 : y0 + s, x0 : x0 + s]
+    if s == params.size:
+        return np.ascontiguousarray(square)
+    return cv2.resize(square, (params.size, params.size), interpolation=_INTERPOLATIONS[params.interpolation])
+
+
+def normalize(images_uint8: Any, params: PreprocessParams) -> Any:
+    """uint8 crops to network input: ``(v / 255 - mean) / std`` as float32.
+
+    Works on a numpy array or a torch tensor of any shape (one image, a batch),
+    and returns the same kind, so training normalises batches on the device
+    with exactly the arithmetic the node uses.
+    """
+    scale = 1.0 / (255.0 * params.std)
+    offset = params.mean / params.std
+    if isinstance(images_uint8, np.ndarray):
+        return images_uint8.astype(np.float32) * np.float32(scale) - np.float32(offset)
+    # torch tensor: duck-typed so this module does not import torch
+    return images_uint8.float() * scale - offset
+
+
+def preprocess(image: Any, params: PreprocessParams, encoding: Optional[str] = None) -> np.ndarray:
+    """The whole preprocessing of one image: :func:`crop_resize` then :func:`normalize`.
+
+    :returns: float32 (1, size, size), ready to become a (1, 1, size, size) batch.
+    :raises PreprocessError: wrong dtype, shape or encoding.
+    """
+    return normalize(crop_resize(image, params, encoding), params)[None, :, :]
