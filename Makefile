@@ -20,7 +20,7 @@ PY38 ?= $(firstword $(wildcard $(HOME)/.pyenv/versions/3.8*/bin/python3.8) $(she
 SYS_PATH := /usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 PIP := $(VENV)/bin/pip --disable-pip-version-check -q
 
-.PHONY: all setup links test lint clean distclean help bench-sim bench-control bench-logger
+.PHONY: all setup links test lint clean distclean help bench-sim bench-control bench-logger bench-docking
 
 all: test
 
@@ -81,6 +81,9 @@ bench-control: setup links
 
 bench-logger: setup links
 	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_logger.py
+
+bench-docking: setup links
+	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_docking.py
 
 lint: $(VENV)/.stamp
 	$(VENV)/bin/ruff check .

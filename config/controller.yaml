@@ -45,7 +45,7 @@ velocity_feedforward: 1.0    # [-] desired velocity fed straight to the mixer; t
 
 # --- limits and guidance in AUTO (live) ---------------------------------------------
 max_speed: 0.4               # [m/s] surge limit (0 .. 2); the paper's data: 0.24 +- 0.16 m/s
-max_reverse_speed: 0.0       # [m/s] astern limit (0 .. 1); 0: never reverse (the hull steers badly astern)
+max_reverse_speed: 0.1       # [m/s] astern limit (0 .. 1); 0: never reverse. Small: the hull steers badly astern, but holding off the back wall against the wind needs some
 min_approach_speed: 0.05     # [m/s] surge floor while tracking so the boat does not stall short (0 .. 0.5)
 max_yaw_rate: 0.6            # [rad/s] yaw-rate limit (0 .. 3)
 slowdown_radius: 1.5         # [m] speed cap falls linearly towards 0 inside this distance (0 .. 20)

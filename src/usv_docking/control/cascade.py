@@ -156,7 +156,7 @@ CONTROLLER_PARAMS.update({
     "yaw_rate_correction_max": _f(0.5, 0.0, 5.0, "rad/s", "bound on the inner yaw-rate PID's output (anti-windup)"),
     "velocity_feedforward": _f(1.0, 0.0, 2.0, "-", "feed-forward gain of the desired velocity into the mixer"),
     "max_speed": _f(0.4, 0.0, 2.0, "m/s", "surge speed limit in AUTO"),
-    "max_reverse_speed": _f(0.0, 0.0, 1.0, "m/s", "astern speed limit in AUTO (0: never reverse)"),
+    "max_reverse_speed": _f(0.1, 0.0, 1.0, "m/s", "astern speed limit in AUTO (0: never reverse)"),
     "min_approach_speed": _f(0.05, 0.0, 0.5, "m/s", "surge floor while tracking, so the boat does not stall short"),
     "max_yaw_rate": _f(0.6, 0.0, 3.0, "rad/s", "yaw rate limit in AUTO"),
     "slowdown_radius": _f(1.5, 0.0, 20.0, "m", "speed cap falls linearly to 0 inside this distance to the goal"),

@@ -1,0 +1,154 @@
+#!/usr/bin/env python3
+"""make bench-docking: N seeded closed-loop docking trials per method, side by side.
+
+Like the paper's 20 field trials: starts 3–10 m from the dock, bearing within
+±60° of its axis, heading error up to ±90°, wind 0–4 m/s with gusts, VIO drift
+on. Success: hull footprint fully inside the 1.5 × 1.5 m docking area, heading
+error ≤ 20°, within 120 s, no hull contact faster than 0.5 m/s (judged on the
+simulator's ground truth). Methods: ``ndpe`` (the shipped model, when it
+exists), ``oracle`` (true relative pose + noise: control without perception
+error), ``open_loop`` (the dock remembered in drifting VIO). Every method sees
+the same N starts, seeds and winds.
+
+Writes bench/results/docking.json and bench/results/docking_trajectories.png;
+the last line printed is the summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "src"))
+
+from usv_docking.geometry import Pose2D  # noqa: E402
+
+
+def trial_starts(n: int, seed: int = 2026):
+    """N (seed, start_dock_relative [x, y, yaw], wind m/s) drawn once, shared by every method."""
+    rng = np.random.RandomState(seed)
+    out = []
+    for k in range(n):
+        r = rng.uniform(3.0, 10.0)
+        b = rng.uniform(-math.radians(60), math.radians(60))
+        boat_in_dock = (-r * math.cos(b), r * math.sin(b))
+        facing = math.atan2(-boat_in_dock[1], -boat_in_dock[0])  # towards the dock origin
+        yaw = facing + rng.uniform(-math.radians(90), math.radians(90))
+        start = Pose2D.make(boat_in_dock[0], boat_in_dock[1], yaw).inverse()  # the dock seen from the boat
+        out.append({"seed": 100 + k, "start": [start.x, start.y, start.yaw], "wind": float(rng.uniform(0.0, 4.0)),
+                    "distance": r, "bearing_deg": math.degrees(b), "heading_error_deg": math.degrees(
+                        math.atan2(math.sin(yaw - facing), math.cos(yaw - facing)))})
+    return out
+
+
+def summarise(trials):
+    ok = [t for t in trials if t.get("success")]
+    med = lambda xs: statistics.median(xs) if xs else None  # noqa: E731
+    return {
+        "trials": len(trials),
+        "successes": len(ok),
+        "final_pos_err_m_median": med([t["final_pos_err_m"] for t in trials if "final_pos_err_m" in t]),
+        "final_yaw_err_deg_median": med([t["final_yaw_err_deg"] for t in trials if "final_yaw_err_deg" in t]),
+        "time_to_dock_s_median": med([t["time_to_dock_s"] for t in ok if t.get("time_to_dock_s") is not None]),
+        "contacts_over_limit": sum(t.get("contacts_over_limit", 0) for t in trials),
+        "accepted_estimates": sum(t.get("accepted_estimates", 0) for t in trials),
+        "rejected_estimates": sum(t.get("rejected_estimates", 0) for t in trials),
+    }
+
+
+def plot(results, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from usv_docking.pbvs.success import dock_wall_polygons, docking_area_polygon
+
+    methods = list(results)
+    fig, axes = plt.subplots(1, len(methods), figsize=(6 * len(methods), 6), squeeze=False)
+    for ax, m in zip(axes[0], methods):
+        for poly in dock_wall_polygons():
+            xs, ys = zip(*(list(poly) + [poly[0]]))
+            ax.fill(xs, ys, color="0.6")
+        area = docking_area_polygon()
+        xs, ys = zip(*(list(area) + [area[0]]))
+        ax.plot(xs, ys, "g--", lw=1)
+        for t in results[m]["per_trial"]:
+            if not t.get("path") or "dock" not in t:
+                continue
+            dock = Pose2D.make(*t["dock"]).inverse()
+            pts = [dock.transform_point(x, y) for _t, x, y, _yaw in t["path"]]
+            px, py = zip(*pts)
+            ax.plot(px, py, "-", color="tab:green" if t["success"] else "tab:red", lw=1, alpha=0.8)
+            ax.plot(px[0], py[0], "o", color="k", ms=3)
+        s = results[m]["summary"]
+        ax.set_title("%s: %d/%d docked" % (m, s["successes"], s["trials"]))
+        ax.set_aspect("equal")
+        ax.set_xlim(-11, 3)
+        ax.set_ylim(-9, 9)
+        ax.set_xlabel("x in the dock frame [m] (into the dock)")
+        ax.set_ylabel("y [m]")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+
+
+def main(argv=None):
+    import multiprocessing
+
+    from usv_docking.nodes.trial import run_trial
+
+    ctx = multiprocessing.get_context("spawn")
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--trials", type=int, default=int(os.environ.get("BENCH_TRIALS", "20")))
+    p.add_argument("--methods", default=os.environ.get("BENCH_METHODS", "oracle,open_loop"))
+    p.add_argument("--realtime-factor", type=float, default=float(os.environ.get("BENCH_RTF", "3")))
+    a = p.parse_args(argv)
+    starts = trial_starts(a.trials)
+    results = {}
+    t0 = time.monotonic()
+    for method in a.methods.split(","):
+        per = []
+        # The NDPE runs on camera images in real time; the others can go faster than real time.
+        rtf = min(a.realtime_factor, 1.0) if method == "ndpe" else a.realtime_factor
+        for k, s in enumerate(starts):
+            # A fresh process per trial: rospy talks to one master per process.
+            with ctx.Pool(1, maxtasksperchild=1) as pool:
+                r = pool.apply(run_trial, (s["seed"], s["start"]), dict(
+                    estimator=method, timeout=120.0, realtime_factor=rtf, extra_args=["wind_speed:=%.3f" % s["wind"]]))
+            r.update(wind=s["wind"], start_distance=s["distance"], start_bearing_deg=s["bearing_deg"],
+                     start_heading_error_deg=s["heading_error_deg"])
+            per.append(r)
+            print("%s %2d/%d: %s, %s, final %.2f m / %.1f deg, contacts over limit %d (start %.1f m, bearing %.0f, "
+                  "heading %.0f deg, wind %.1f m/s)" % (
+                      method, k + 1, len(starts), "SUCCESS" if r["success"] else "FAILURE", r["outcome"],
+                      r.get("final_pos_err_m", float("nan")), r.get("final_yaw_err_deg", float("nan")),
+                      r.get("contacts_over_limit", 0), s["distance"], s["bearing_deg"], s["heading_error_deg"],
+                      s["wind"]), flush=True)
+        results[method] = {"summary": summarise(per), "per_trial": per}
+    os.makedirs(os.path.join(ROOT, "bench", "results"), exist_ok=True)
+    plot(results, os.path.join(ROOT, "bench", "results", "docking_trajectories.png"))
+    out = {"methods": {m: dict(results[m]["summary"], per_trial=[{k: v for k, v in t.items() if k != "path"}
+                                                                  for t in results[m]["per_trial"]])
+                       for m in results},
+           "trials": a.trials, "starts": starts, "wall_s": time.monotonic() - t0,
+           "success_rule": "footprint inside 1.5x1.5 m area, heading error <= 20 deg, <= 120 s, no contact > 0.5 m/s"}
+    with open(os.path.join(ROOT, "bench", "results", "docking.json"), "w") as f:
+        json.dump(out, f, indent=1)
+    print("bench-docking: " + "; ".join("%s %d/%d docked (median %.2f m, %.1f deg, %.0f s)" % (
+        m, s["successes"], s["trials"], s["final_pos_err_m_median"] or float("nan"),
+        s["final_yaw_err_deg_median"] or float("nan"), s["time_to_dock_s_median"] or float("nan"))
+        for m, s in ((m, results[m]["summary"]) for m in results)))
+
+
+if __name__ == "__main__":
+    main()
