@@ -3,7 +3,7 @@
      and controller_node driving it over that pty, exactly as on the boat.
 
      roslaunch usv_docking sim.launch [seed:=0] [camera:=true] [realtime_factor:=1.0]
-                                      [start:="[6.0, 0.0, 0.0]"] [controller:=true] [dock:=false estimator:=oracle|open_loop] [wind_speed:=-1]
+                                      [start:="[6.0, 0.0, 0.0]"] [controller:=true] [dock:=false estimator:=oracle|open_loop|ndpe model:=PATH] [wind_speed:=-1]
                                       [ns:=/] [frame_prefix:=] [port:=/tmp/usv_docking_sim/stm32]
 
      Drive it by hand: rosservice call /controller/set_mode MANUAL, then publish
@@ -24,8 +24,10 @@
   <arg name="controller" default="true"/>
   <!-- The docking loop: an estimator + pbvs_node, the controller in AUTO, docking starts at once. -->
   <arg name="dock" default="false"/>
-  <!-- Where dock estimates come from: oracle (ground truth + noise, simulator only). -->
+  <!-- Where dock estimates come from: ndpe (the model on the fisheye), oracle (ground truth +
+       noise) or open_loop (the dock remembered in drifting VIO); the last two: simulator only. -->
   <arg name="estimator" default="oracle"/>
+  <arg name="model" default="$(find usv_docking)/models/ndpe_resnet_lite.pt"/>
   <!-- open_loop estimator: metres travelled since the dock was marked (sets the VIO drift it carries). -->
   <arg name="excursion" default="60.0"/>
 
@@ -68,6 +70,13 @@
         <param name="seed" value="$(arg seed)"/>
         <param name="world_frame" value="$(arg frame_prefix)camera_odom_frame"/>
         <param name="base_frame" value="$(arg frame_prefix)base_link"/>
+      </node>
+      <node if="$(eval estimator == 'ndpe')" pkg="usv_docking" type="ndpe_node" name="estimator" output="screen">
+        <rosparam command="load" file="$(find usv_docking)/config/frames.yaml"/>
+        <param name="model" value="$(arg model)"/>
+        <param name="world_frame" value="$(arg frame_prefix)camera_odom_frame"/>
+        <param name="base_frame" value="$(arg frame_prefix)base_link"/>
+        <remap from="image" to="camera/fisheye1/image_raw"/>
       </node>
       <node pkg="usv_docking" type="pbvs_node" name="pbvs" output="screen">
         <rosparam command="load" file="$(find usv_docking)/config/frames.yaml"/>

@@ -1,0 +1,169 @@
+"""ndpe_node: the Neural Dock Pose Estimator on the live fisheye stream.
+
+The image callback only puts the newest frame into a one-slot mailbox (an
+older unprocessed frame is dropped and counted: latency never queues up). A
+worker thread runs the model (:class:`usv_docking.ndpe.infer.Estimator`),
+looks up W_T_B at the image's stamp through tf2, and publishes
+W_T_D^ = W_T_B(stamp) * dT^ — the paper's rollout, every frame.
+
+Subscribes
+    ``image`` (sensor_msgs/Image; remap to ``/camera/fisheye1/image_raw``),
+    queue 1, ``buff_size`` 2**24 (one 848x800 image is ten times rospy's default).
+tf2
+    ``~world_frame`` → ``~base_frame`` at the image stamp.
+Publishes
+    ``~estimate`` (usv_docking/DockPoseEstimate, stamp = image stamp),
+    ``~dock_pose`` (geometry_msgs/PoseStamped, for rviz), ``/diagnostics``
+    (rate, latency, dropped and bad frames).
+Parameters
+    ``~model`` (path to the checkpoint; required), ``~device`` (cpu | cuda |
+    auto, cpu), ``~mc_samples`` (int, -1 = the checkpoint's; 0 = no
+    uncertainty), ``~threads`` (int, 0 = torch's default), ``~tf_timeout``
+    (s, 0.1), ``~world_frame``, ``~base_frame`` (frames.yaml). The checkpoint
+    says what architecture and preprocessing it is.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+
+import numpy as np
+import rospy
+import tf2_ros
+from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_updater import Updater
+from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import Image
+
+from usv_docking.geometry import GeometryError, Pose2D, quaternion_from_yaw, transform3d_from_pose_msg
+from usv_docking.msg import DockPoseEstimate
+from usv_docking.ndpe.infer import Estimator
+from usv_docking.ndpe.preprocess import NdpeError, PreprocessError
+from usv_docking.nodes.common import ConfigError, param, run_node
+
+TF_ERRORS = (tf2_ros.LookupException, tf2_ros.ConnectivityException, tf2_ros.ExtrapolationException)
+
+
+def image_array(msg) -> np.ndarray:
+    """The message's pixels as a (H, W[, C]) uint8 array, without cv_bridge (mono8 / bgr8 / rgb8)."""
+    channels = {"mono8": 1, "8UC1": 1, "bgr8": 3, "rgb8": 3, "bgra8": 4, "rgba8": 4}.get(msg.encoding)
+    if channels is None:
+        raise PreprocessError("unsupported image encoding %r (want mono8)" % msg.encoding)
+    expected = msg.height * msg.step
+    if len(msg.data) != expected or msg.step < msg.width * channels:
+        raise PreprocessError("image data is %d bytes, %dx%d step %d says %d" % (
+            len(msg.data), msg.width, msg.height, msg.step, expected))
+    a = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.step)[:, :msg.width * channels]
+    return a if channels == 1 else a.reshape(msg.height, msg.width, channels)
+
+
+class NdpeNode:
+    def __init__(self):
+        path = param("model", None, str)
+        mc = param("mc_samples", -1, int)
+        threads = param("threads", 0, int)
+        try:
+            self.est = Estimator.load(path, device=param("device", "cpu", str), mc_samples=None if mc < 0 else mc,
+                                      num_threads=threads if threads > 0 else None)
+        except NdpeError as e:
+            raise ConfigError("cannot use model %s: %s" % (path, e)) from e
+        self.world_frame = param("world_frame", "camera_odom_frame", str)
+        self.base_frame = param("base_frame", "base_link", str)
+        self.tf_timeout = rospy.Duration(param("tf_timeout", 0.1, float))
+        self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(10.0))
+        self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
+        self.cond = threading.Condition()
+        self.slot = None
+        self.counts = collections.Counter()
+        self.latency = collections.deque(maxlen=200)
+        self.done = collections.deque(maxlen=200)  # wall times of published estimates
+        self.pub = rospy.Publisher("~estimate", DockPoseEstimate, queue_size=5)
+        self.pose_pub = rospy.Publisher("~dock_pose", PoseStamped, queue_size=5)
+        self.diag = Updater()
+        self.diag.setHardwareID("ndpe:%s" % self.est.model_id)
+        self.diag.add("ndpe", self.diagnose)
+        rospy.Timer(rospy.Duration(1.0), lambda _e: self.diag.update())
+        self.worker = threading.Thread(target=self.work, name="ndpe_worker", daemon=True)
+        self.worker.start()
+        rospy.Subscriber("image", Image, self.on_image, queue_size=1, buff_size=2 ** 24)
+        rospy.loginfo("ndpe: model %s (%s) on %s", self.est.model_id, self.est.arch, param("device", "cpu", str))
+
+    def on_image(self, msg):
+        with self.cond:
+            if self.slot is not None:
+                self.counts["dropped"] += 1  # the worker is busy: keep only the newest frame
+            self.slot = msg
+            self.cond.notify()
+
+    def work(self):
+        while not rospy.is_shutdown():
+            with self.cond:
+                while self.slot is None and not rospy.is_shutdown():
+                    self.cond.wait(0.5)
+                msg, self.slot = self.slot, None
+            if msg is not None:
+                self.process(msg)
+
+    def process(self, msg):
+        self.counts["frames"] += 1
+        try:
+            x, y, yaw, cov, _info = self.est.predict(image_array(msg), encoding=msg.encoding)
+            rel = Pose2D.make(x, y, yaw)
+        except (PreprocessError, GeometryError) as e:
+            self.counts["bad_frames"] += 1
+            rospy.logwarn_throttle(2.0, "ndpe: skipped a frame (%d so far): %s" % (self.counts["bad_frames"], e))
+            return
+        try:
+            tf = self.tf_buffer.lookup_transform(self.world_frame, self.base_frame, msg.header.stamp, self.tf_timeout)
+            world_T_base = transform3d_from_pose_msg(tf.transform).to_pose2d()
+        except TF_ERRORS as e:
+            self.counts["no_pose"] += 1
+            rospy.logwarn_throttle(2.0, "ndpe: no %s pose at the image stamp: %s" % (self.base_frame, e))
+            return
+        except GeometryError as e:
+            self.counts["no_pose"] += 1
+            rospy.logwarn_throttle(2.0, "ndpe: bad boat pose: %s" % e)
+            return
+        world = world_T_base.compose(rel)
+        out = DockPoseEstimate()
+        out.header.stamp = msg.header.stamp
+        out.header.frame_id = self.world_frame
+        out.base_frame = self.base_frame
+        out.relative.x, out.relative.y, out.relative.theta = rel
+        out.world.x, out.world.y, out.world.theta = world
+        out.covariance = [float(v) for v in np.asarray(cov, dtype=float).reshape(9)]
+        out.latency = max(0.0, (rospy.Time.now() - msg.header.stamp).to_sec())
+        out.model_id = self.est.model_id
+        self.pub.publish(out)
+        p = PoseStamped()
+        p.header = out.header
+        p.pose.position.x, p.pose.position.y = world.x, world.y
+        o = p.pose.orientation
+        o.x, o.y, o.z, o.w = quaternion_from_yaw(world.yaw)
+        self.pose_pub.publish(p)
+        self.counts["estimates"] += 1
+        self.latency.append(out.latency)
+        self.done.append(time.monotonic())
+
+    def diagnose(self, stat):
+        c = self.counts
+        if len(self.done) >= 2 and time.monotonic() - self.done[-1] < 2.0:
+            hz = (len(self.done) - 1) / max(1e-6, self.done[-1] - self.done[0])
+            stat.summary(DiagnosticStatus.OK, "%.1f Hz" % hz)
+            stat.add("rate [Hz]", "%.2f" % hz)
+        else:
+            stat.summary(DiagnosticStatus.WARN, "no estimates in the last 2 s")
+        if self.latency:
+            lat = np.asarray(self.latency)
+            stat.add("latency p50 [s]", "%.3f" % np.percentile(lat, 50))
+            stat.add("latency p99 [s]", "%.3f" % np.percentile(lat, 99))
+        for k in ("frames", "estimates", "dropped", "bad_frames", "no_pose"):
+            stat.add(k, str(c[k]))
+        stat.add("model", self.est.model_id)
+        return stat
+
+
+def main():
+    run_node("ndpe", NdpeNode)
