@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
 import pytest
 
-sys.path.insert(0, __import__("os").path.dirname(__file__))
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(__file__))
 from rosmaster import rosmaster  # noqa: E402
 
 CASES = [
@@ -20,6 +22,13 @@ CASES = [
     ("data_logger_node", ["_filters:={min_yaw: -1.0}"], "min_yaw must be >= 0"),
     ("data_logger_node", ["_sync_queue_size:=0"], "~sync_queue_size must be an integer >= 1"),
     ("data_logger_node", ["_output_dir:=/proc/no_such_dir/data"], "cannot be created"),
+    ("ndpe_node", [], "missing required parameter ~model"),
+    ("ndpe_node", ["_model:=/no/such/model.pt"], "cannot use model /no/such/model.pt"),
+    ("ndpe_node", ["_model:=" + os.path.join(ROOT, "README.md")], "cannot use model"),
+    ("controller_node", ["_rate_hz:=0"], "rate_hz"),
+    ("sim_node", ["_realtime_factor:=-1"], "~realtime_factor must be >= 0"),
+    ("sim_node", ["_boat_config:=/no/such/boat.yaml"], "boat.yaml"),
+    ("pbvs_node", ["_filter:={chi2_threshld: 3.0}"], "chi2_threshld"),
 ]
 
 
