@@ -172,6 +172,27 @@ class ControllerLinkTest(unittest.TestCase):
         hit = self.wait_applied(self.thrusting, 10, since=t_replug)
         self.assertIsNotNone(hit, "thrust did not resume after the port came back")
 
+    def test_5b_live_tuning_with_dynamic_reconfigure(self):
+        import dynamic_reconfigure.client
+
+        client = dynamic_reconfigure.client.Client("/controller", timeout=10)
+        cfg = client.update_configuration({"max_speed": 0.15, "pwm_max": 1700})
+        self.assertAlmostEqual(cfg["max_speed"], 0.15)
+        self.assertEqual(cfg["pwm_max"], 1700)
+        time.sleep(0.5)
+        t0 = time.monotonic()
+        hit = self.wait_applied(self.thrusting, 5, since=t0)
+        self.assertIsNotNone(hit)
+        time.sleep(1.0)
+        with self.lock:
+            recent = [m for t, m in self.applied if t > t0 + 0.5]
+        self.assertTrue(recent and max(max(m.left_pwm, m.right_pwm) for m in recent) <= 1700,
+                        "the live pwm_max was not applied")
+        # Out of range: dynamic_reconfigure clamps to the .cfg's range.
+        cfg = client.update_configuration({"max_speed": 99.0})
+        self.assertLessEqual(cfg["max_speed"], 2.0)
+        client.update_configuration({"max_speed": 0.4, "pwm_max": 1900})
+
     def test_6_killed_controller_neutral_within_250ms(self):
         self.assertIsNotNone(self.wait_applied(self.thrusting, 5))
         uri = rosgraph.Master("/check").lookupNode("/controller")
