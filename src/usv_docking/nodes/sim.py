@@ -76,6 +76,48 @@ def transform_msg(parent: str, child: str, tf: Transform3D, t: rospy.Time) -> Tr
     return m
 
 
+def odometry_msg(sample, odom_frame: str, pose_frame: str) -> Odometry:
+    """nav_msgs/Odometry of one VIO sample, as realsense-ros publishes it."""
+    m = Odometry()
+    m.header.stamp = stamp(sample.time)
+    m.header.frame_id = odom_frame
+    m.child_frame_id = pose_frame
+    p, q = m.pose.pose.position, m.pose.pose.orientation
+    p.x, p.y, p.z = sample.position
+    q.x, q.y, q.z, q.w = sample.orientation
+    m.twist.twist.linear.x, m.twist.twist.linear.y, m.twist.twist.linear.z = sample.linear_velocity
+    m.twist.twist.angular.x, m.twist.twist.angular.y, m.twist.twist.angular.z = sample.angular_velocity
+    m.pose.covariance = list(sample.pose_covariance)
+    m.twist.covariance = list(sample.twist_covariance)
+    return m
+
+
+def odometry_tf(m: Odometry, sample):
+    """The odometry's tf, or None during a NaN burst (tf2 rejects NaN; the topic still shows it)."""
+    if not sample.is_finite():
+        return None
+    tf = TransformStamped()
+    tf.header = m.header
+    tf.child_frame_id = m.child_frame_id
+    tf.transform.translation.x, tf.transform.translation.y, tf.transform.translation.z = sample.position
+    r = tf.transform.rotation
+    r.x, r.y, r.z, r.w = sample.orientation
+    return tf
+
+
+def image_msg(img, frame: str, t: rospy.Time) -> Image:
+    """sensor_msgs/Image, mono8, of a (H, W) uint8 array."""
+    m = Image()
+    m.header.stamp = t
+    m.header.frame_id = frame
+    m.height, m.width = img.shape
+    m.encoding = "mono8"
+    m.is_bigendian = 0
+    m.step = m.width
+    m.data = img.tobytes()
+    return m
+
+
 class SimNode:
     def __init__(self):
         seed = param("seed", 0, int)
@@ -162,40 +204,15 @@ class SimNode:
         self.gt_dock_pub.publish(dock)
 
     def publish_odometry(self, sample):
-        t = stamp(sample.time)
-        m = Odometry()
-        m.header.stamp = t
-        m.header.frame_id = self.f["camera_odom_frame"]
-        m.child_frame_id = self.f["camera_pose_frame"]
-        p, q = m.pose.pose.position, m.pose.pose.orientation
-        p.x, p.y, p.z = sample.position
-        q.x, q.y, q.z, q.w = sample.orientation
-        m.twist.twist.linear.x, m.twist.twist.linear.y, m.twist.twist.linear.z = sample.linear_velocity
-        m.twist.twist.angular.x, m.twist.twist.angular.y, m.twist.twist.angular.z = sample.angular_velocity
-        m.pose.covariance = list(sample.pose_covariance)
-        m.twist.covariance = list(sample.twist_covariance)
+        m = odometry_msg(sample, self.f["camera_odom_frame"], self.f["camera_pose_frame"])
         self.odom_pub.publish(m)
-        if sample.is_finite():  # tf2 rejects NaN transforms; the odometry topic still shows the burst
-            tf = TransformStamped()
-            tf.header = m.header
-            tf.child_frame_id = m.child_frame_id
-            tf.transform.translation.x, tf.transform.translation.y, tf.transform.translation.z = sample.position
-            r = tf.transform.rotation
-            r.x, r.y, r.z, r.w = sample.orientation
+        tf = odometry_tf(m, sample)
+        if tf is not None:
             self.tf.sendTransform(tf)
 
     def publish_image(self, t_img: float, img):
-        t = stamp(t_img)
-        m = Image()
-        m.header.stamp = t
-        m.header.frame_id = self.f["camera_fisheye1_optical_frame"]
-        m.height, m.width = img.shape
-        m.encoding = "mono8"
-        m.is_bigendian = 0
-        m.step = m.width
-        m.data = img.tobytes()
-        self.image_pub.publish(m)
-        self.info.header.stamp = t
+        self.image_pub.publish(image_msg(img, self.f["camera_fisheye1_optical_frame"], stamp(t_img)))
+        self.info.header.stamp = stamp(t_img)
         self.info_pub.publish(self.info)
 
     def publish_ground_truth(self):
