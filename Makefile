@@ -1,6 +1,7 @@
 # usv_docking — every command a user types goes through here or the README.
 #
 #   make test    install what is missing, build, run every test, print a summary
+#   make demo    one headless closed-loop docking in the simulator, and its outcome
 #   make setup   only the install/build part of `make test`
 #
 # The install steps are stamp files: a second `make test` installs nothing.
@@ -20,7 +21,7 @@ PY38 ?= $(firstword $(wildcard $(HOME)/.pyenv/versions/3.8*/bin/python3.8) $(she
 SYS_PATH := /usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 PIP := $(VENV)/bin/pip --disable-pip-version-check -q
 
-.PHONY: all setup links test lint clean distclean help bench-sim bench-control bench-logger bench-docking
+.PHONY: all setup links test demo lint clean distclean help bench-sim bench-control bench-logger bench-docking
 
 all: test
 
@@ -71,6 +72,14 @@ links:
 # session, so the last line is its "N passed, N failed" summary.
 test: setup links
 	tools/run_tests.sh $(TEST_ARGS)
+
+# The docking demo. The shipped NDPE model does not exist yet, so the dock
+# estimates come from the simulator's oracle (ground truth + noise); set
+# DEMO_ESTIMATOR=ndpe once models/ndpe_resnet_lite.pt is trained.
+DEMO_ESTIMATOR ?= oracle
+demo: setup links
+	@echo "demo: estimator $(DEMO_ESTIMATOR)$(if $(filter oracle,$(DEMO_ESTIMATOR)), (simulator ground truth + noise; no NDPE model is shipped yet))"
+	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home rosrun usv_docking docking_trial --estimator $(DEMO_ESTIMATOR) --seed 5 --start 6.0 1.5 0.6
 
 # Benchmarks: JSON under bench/results/, one summary line last.
 bench-sim: setup links
