@@ -36,7 +36,7 @@ import resource
 import subprocess
 import sys
 import time
-from typing import Any, Callable, Dict, List
+from typing import Any, Callable, Dict, List, Tuple
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -77,6 +77,41 @@ def time_fn(fn: Callable[[], Any], warmup: int, repeats: int, iters: int) -> Dic
         "hz": round(1000.0 / p50, 2),
         "rounds_p50_ms": [round(v, 3) for v in p50s],
     }
+
+
+def time_interleaved(
+    fns: List[Callable[[], Any]], warmup: int, repeats: int, iters: int
+) -> Tuple[List[Dict[str, Any]], List[float]]:
+    """:func:`time_fn` for several functions called in turn; also the per-call ``fns[1] - fns[0]`` [ms]."""
+    for _ in range(warmup):
+        for f in fns:
+            f()
+    rounds: List[List[List[float]]] = []
+    diffs: List[float] = []
+    for _ in range(repeats):
+        ts: List[List[float]] = [[] for _ in fns]
+        for _ in range(iters):
+            for k, f in enumerate(fns):
+                t0 = time.perf_counter()
+                f()
+                ts[k].append((time.perf_counter() - t0) * 1e3)
+            diffs.append(ts[1][-1] - ts[0][-1])
+        rounds.append(ts)
+    out = []
+    for k in range(len(fns)):
+        p50s = [_percentile(rd[k], 50) for rd in rounds]
+        p99s = [_percentile(rd[k], 99) for rd in rounds]
+        p50 = _median(p50s)
+        out.append(
+            {
+                "best_round_p50_ms": round(min(p50s), 3),
+                "p50_ms": round(p50, 3),
+                "p99_ms": round(_median(p99s), 3),
+                "hz": round(1000.0 / p50, 2),
+                "rounds_p50_ms": [round(v, 3) for v in p50s],
+            }
+        )
+    return out, diffs
 
 
 def count_macs(model: Any, size: int) -> float:
@@ -171,23 +206,28 @@ def worker(name: str, args: argparse.Namespace) -> Dict[str, Any]:
     crop = np.random.RandomState(0).randint(0, 255, (s, s)).astype(np.uint8)
     raw = np.random.RandomState(1).randint(0, 255, (800, 848)).astype(np.uint8)
     rollout: Dict[str, Any] = {}
+    mc_cost: Dict[str, float] = {}
     for prec in ["auto", "fp32"]:
         est0 = Estimator(build_model(name), stats, params, precision=prec, jit=True, mc_samples=0)
         est16 = Estimator(build_model(name), stats, params, precision=prec, jit=True, mc_samples=args.mc_samples)
         tag = "" if prec == "auto" else "_fp32"
-        rollout["estimator" + tag] = dict(
-            time_fn(lambda e=est0: e.predict_prepared(crop), w, r, iters), precision=est0.precision
-        )
-        rollout["estimator_mc%d%s" % (args.mc_samples, tag)] = dict(
-            time_fn(lambda e=est16: e.predict_prepared(crop), w, r, iters), precision=est16.precision
-        )
-        rollout["predict_848x800%s" % tag] = dict(
-            time_fn(lambda e=est16: e.predict(raw), w, r, iters), precision=est16.precision, mc_samples=args.mc_samples
-        )
-        del est0, est16
+        names = ["estimator" + tag, "estimator_mc%d%s" % (args.mc_samples, tag), "predict_848x800" + tag]
+        fns = [
+            lambda e=est0: e.predict_prepared(crop),
+            lambda e=est16: e.predict_prepared(crop),
+            lambda e=est16: e.predict(raw),
+        ]
+        # Interleaved: the three see the same interference, so their differences mean something.
+        stats_, diffs = time_interleaved(fns, w, r, iters)
+        for n_, st_ in zip(names, stats_):
+            rollout[n_] = dict(st_, precision=est16.precision)
+        rollout["predict_848x800" + tag]["mc_samples"] = args.mc_samples
+        mc_cost[prec] = round(_median(diffs), 3)
+        del est0, est16, fns
     res["rollout"] = rollout
-    a, b = rollout["estimator"]["p50_ms"], rollout["estimator_mc%d" % args.mc_samples]["p50_ms"]
-    res["mc_cost_ms"] = round(b - a, 3)
+    # median over calls of (MC call - plain call), measured back to back
+    res["mc_cost_ms"] = mc_cost["auto"]
+    res["mc_cost_ms_fp32"] = mc_cost["fp32"]
     return res
 
 
@@ -228,13 +268,17 @@ def _spawn(mode: str, name: str, argv: List[str]) -> Dict[str, Any]:
 
 def choose_light(results: Dict[str, Dict[str, Any]], budget_ms: float) -> str:
     """The light backbone: of those whose fp32 rollout with MC (a CPU without bf16) fits ``budget_ms``,
-    the one with the most compute (GMAC) as the capacity proxy; else the fastest."""
-    mc_key = [k for k in next(iter(results.values()))["rollout"] if k.startswith("predict_848x800_fp32")][0]
+    the one with the most compute (GMAC) as the capacity proxy; else the fastest.
+
+    Uses each timing's least-disturbed round, so a burst of other work on the
+    shared cores during one backbone's turn does not decide the choice.
+    """
+    key = "predict_848x800_fp32"
     light = {k: v for k, v in results.items() if k != "vgg19"}
-    fits = {k: v for k, v in light.items() if v["rollout"][mc_key]["p50_ms"] <= budget_ms}
+    fits = {k: v for k, v in light.items() if v["rollout"][key]["best_round_p50_ms"] <= budget_ms}
     if fits:
         return max(fits, key=lambda k: fits[k]["gmac"])
-    return min(light, key=lambda k: light[k]["rollout"][mc_key]["p50_ms"])
+    return min(light, key=lambda k: light[k]["rollout"][key]["best_round_p50_ms"])
 
 
 def main() -> int:

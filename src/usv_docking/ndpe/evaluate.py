@@ -229,7 +229,12 @@ def plot_error_vs(
         fitted = regression(x, y)
         if fitted is not None:
             xs = np.array([np.min(x[ok]), np.max(x[ok])])
-            ax.plot(xs, fitted["slope"] * xs + fitted["intercept"], "r-", label="slope %.3g per %s" % (fitted["slope"], xunit))
+            ax.plot(
+                xs,
+                fitted["slope"] * xs + fitted["intercept"],
+                "r-",
+                label="slope %.3g per %s" % (fitted["slope"], xunit),
+            )
             ax.legend()
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
