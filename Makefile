@@ -75,7 +75,7 @@ test: setup links
 
 # The docking demo. The shipped NDPE model does not exist yet, so the dock
 # estimates come from the simulator's oracle (ground truth + noise); set
-# DEMO_ESTIMATOR=ndpe once models/ndpe_resnet_lite.pt is trained.
+# DEMO_ESTIMATOR=ndpe once models/ndpe.pt is trained.
 DEMO_ESTIMATOR ?= oracle
 demo: setup links
 	@echo "demo: estimator $(DEMO_ESTIMATOR)$(if $(filter oracle,$(DEMO_ESTIMATOR)), (simulator ground truth + noise; no NDPE model is shipped yet))"

@@ -11,7 +11,7 @@
   <arg name="ns" default="/"/>
   <arg name="t265" default="true"/>
   <arg name="port" default="/dev/ttyUSB0"/>
-  <arg name="model" default="$(find usv_docking)/models/ndpe_resnet_lite.pt"/>
+  <arg name="model" default="$(find usv_docking)/models/ndpe.pt"/>
   <arg name="autostart" default="false"/>
   <!-- camera_pose_frame -> base_link: base_link 0.45 m behind and 0.25 m below the T265
        (config/frames.yaml base_in_pose_frame; the simulator's mount). -->

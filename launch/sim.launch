@@ -27,7 +27,7 @@
   <!-- Where dock estimates come from: ndpe (the model on the fisheye), oracle (ground truth +
        noise) or open_loop (the dock remembered in drifting VIO); the last two: simulator only. -->
   <arg name="estimator" default="oracle"/>
-  <arg name="model" default="$(find usv_docking)/models/ndpe_resnet_lite.pt"/>
+  <arg name="model" default="$(find usv_docking)/models/ndpe.pt"/>
   <!-- open_loop estimator: metres travelled since the dock was marked (sets the VIO drift it carries). -->
   <arg name="excursion" default="60.0"/>
 
