@@ -65,11 +65,14 @@ class RememberedDockTest(unittest.TestCase):
         rospy.init_node("check_remembered_dock")
         cls.lock = threading.Lock()
         cls.received = []
-        rospy.Subscriber(EST, DockPoseEstimate, cls.on_estimate, queue_size=100)
+        cls.sub = rospy.Subscriber(EST, DockPoseEstimate, cls.on_estimate, queue_size=100)
         cls.pub = rospy.Publisher(ODOM, Odometry, queue_size=10)
-        deadline = rospy.Time.now() + rospy.Duration(20)
-        while cls.pub.get_num_connections() == 0 and rospy.Time.now() < deadline:
+        # Both directions connected before the first message, or it is lost on a busy machine.
+        deadline = rospy.Time.now() + rospy.Duration(30)
+        while (cls.pub.get_num_connections() == 0 or cls.sub.get_num_connections() == 0) \
+                and rospy.Time.now() < deadline:
             rospy.sleep(0.05)
+        rospy.sleep(0.2)
 
     @classmethod
     def on_estimate(cls, msg):
