@@ -5,6 +5,11 @@ from __future__ import annotations
 import sys
 
 import rospy
+import tf2_ros
+
+#: The tf2 look-up failures a node expects (no transform yet, a broken tree, a
+#: stamp outside the buffer), caught by name: anything else is a bug.
+TF_ERRORS = (tf2_ros.LookupException, tf2_ros.ConnectivityException, tf2_ros.ExtrapolationException)
 
 
 class ConfigError(ValueError):

@@ -51,11 +51,9 @@ from usv_docking.control.cascade import (
 )
 from usv_docking.geometry import GeometryError, transform3d_from_pose_msg
 from usv_docking.msg import ThrustCommand
-from usv_docking.nodes.common import param, run_node
+from usv_docking.nodes.common import TF_ERRORS, param, run_node
 from usv_docking.srv import SetMode, SetModeResponse
 from usv_docking.stm32.link import SerialLink
-
-TF_ERRORS = (tf2_ros.LookupException, tf2_ros.ConnectivityException, tf2_ros.ExtrapolationException)
 
 
 def node_params():

@@ -41,9 +41,7 @@ from usv_docking.geometry import GeometryError, Pose2D, quaternion_from_yaw, tra
 from usv_docking.msg import DockPoseEstimate
 from usv_docking.ndpe.infer import Estimator
 from usv_docking.ndpe.preprocess import NdpeError, PreprocessError
-from usv_docking.nodes.common import ConfigError, param, run_node
-
-TF_ERRORS = (tf2_ros.LookupException, tf2_ros.ConnectivityException, tf2_ros.ExtrapolationException)
+from usv_docking.nodes.common import TF_ERRORS, ConfigError, param, run_node
 
 
 def image_array(msg) -> np.ndarray:

@@ -40,10 +40,8 @@ from nav_msgs.msg import Odometry
 
 from usv_docking.geometry import GeometryError, Pose2D, pose2d_from_pose_msg, relative_pose, transform3d_from_pose_msg
 from usv_docking.msg import DockPoseEstimate
-from usv_docking.nodes.common import ConfigError, param, run_node
+from usv_docking.nodes.common import TF_ERRORS, ConfigError, param, run_node
 from usv_docking.sim.config import load_boat_config
-
-TF_ERRORS = (tf2_ros.LookupException, tf2_ros.ConnectivityException, tf2_ros.ExtrapolationException)
 
 
 class OracleNode:

@@ -38,11 +38,9 @@ from std_srvs.srv import Trigger, TriggerResponse
 
 from usv_docking.geometry import GeometryError, Pose2D, quaternion_from_yaw, transform3d_from_pose_msg
 from usv_docking.msg import DockingState, DockPoseEstimate
-from usv_docking.nodes.common import param, run_node
+from usv_docking.nodes.common import TF_ERRORS, param, run_node
 from usv_docking.pbvs.dock_filter import DockFilter, estimate_from_msg
 from usv_docking.pbvs.supervisor import PHASE_NAMES, DockingSupervisor, load_pbvs_config
-
-TF_ERRORS = (tf2_ros.LookupException, tf2_ros.ConnectivityException, tf2_ros.ExtrapolationException)
 
 
 def pose_msg(pose: Pose2D, frame: str, stamp) -> PoseStamped:
