@@ -68,7 +68,7 @@ def record(path: str, seconds: float, seed: int = 0, explore: bool = True, progr
                 ci = _camera_info(info, stamp(t_img))
                 bag.write("/camera/fisheye1/camera_info", ci, t)
                 truth = sim.world_T_base()
-                gt = odometry_msg(_truth_sample(sim, truth), "sim_world", "base_link")
+                gt = odometry_msg(_Truth(sim, truth), "sim_world", "base_link")
                 bag.write("/sim/ground_truth/odom", gt, t)
                 images += 1
                 if bar is not None:
@@ -99,10 +99,6 @@ class _Truth:
         u, v, r = sim.true_velocity()
         self.linear_velocity, self.angular_velocity = (u, v, 0.0), (0.0, 0.0, r)
         self.pose_covariance = self.twist_covariance = [0.0] * 36
-
-
-def _truth_sample(sim, tf):
-    return _Truth(sim, tf)
 
 
 def main(argv=None) -> int:
