@@ -13,6 +13,7 @@
   <arg name="port" default="/dev/ttyUSB0"/>
   <arg name="model" default="$(find usv_docking)/models/ndpe.pt"/>
   <arg name="autostart" default="false"/>
+  <arg name="rviz" default="false"/>
   <!-- camera_pose_frame -> base_link: base_link 0.45 m behind and 0.25 m below the T265
        (config/frames.yaml base_in_pose_frame; the simulator's mount). -->
   <arg name="mount" default="-0.45 0 -0.25 0 0 0"/>
@@ -46,5 +47,6 @@
       <param name="initial_mode" value="AUTO"/>
       <remap from="odom" to="/camera/odom/sample"/>
     </node>
+    <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(find usv_docking)/config/docking.rviz"/>
   </group>
 </launch>

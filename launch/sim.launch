@@ -3,7 +3,7 @@
      and controller_node driving it over that pty, exactly as on the boat.
 
      roslaunch usv_docking sim.launch [seed:=0] [camera:=true] [realtime_factor:=1.0]
-                                      [start:="[6.0, 0.0, 0.0]"] [controller:=true] [dock:=false estimator:=oracle|open_loop|ndpe model:=PATH] [wind_speed:=-1]
+                                      [start:="[6.0, 0.0, 0.0]"] [controller:=true] [dock:=false estimator:=oracle|open_loop|ndpe model:=PATH] [rviz:=false] [wind_speed:=-1]
                                       [ns:=/] [frame_prefix:=] [port:=/tmp/usv_docking_sim/stm32]
 
      Drive it by hand: rosservice call /controller/set_mode MANUAL, then publish
@@ -22,6 +22,7 @@
   <!-- Mean wind [m/s]; negative keeps config/sim_world.yaml's (3.36 m/s, the paper's trials). -->
   <arg name="wind_speed" default="-1"/>
   <arg name="controller" default="true"/>
+  <arg name="rviz" default="false"/>
   <!-- The docking loop: an estimator + pbvs_node, the controller in AUTO, docking starts at once. -->
   <arg name="dock" default="false"/>
   <!-- Where dock estimates come from: ndpe (the model on the fisheye), oracle (ground truth +
@@ -90,5 +91,6 @@
       </node>
     </group>
 
+    <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(find usv_docking)/config/docking.rviz"/>
   </group>
 </launch>
