@@ -167,9 +167,11 @@ def test_watchdog_goes_neutral_within_250_ms_after_the_host_stops(sim_and_link):
     for _ in range(3):
         last_send = _pump(link, 0.25)
         assert sim.applied_pwm == (1700, 1300)
-        assert _wait(lambda: sim.applied_pwm == NEUTRAL, timeout=1.0)
+        # Wait on the recorder, not applied_pwm: the MCU thread updates the PWM first and
+        # calls on_pwm just after, so reading both at once races.
+        assert _wait(lambda t=last_send: rec.first_after(t, NEUTRAL) is not None, timeout=1.0)
+        assert sim.applied_pwm == NEUTRAL
         t_neutral = rec.first_after(last_send, NEUTRAL)
-        assert t_neutral is not None
         delays.append(t_neutral - last_send)
     # The bar from the issue: neutral within 250 ms (the median of three trips; any one trip
     # may lose a few scheduler slices on a loaded 2-core machine), never before the 200 ms
@@ -215,7 +217,7 @@ def test_unplug_replug_reconnects_and_resumes_only_after_fresh_telemetry(sim_and
     assert sim.applied_pwm == (1700, 1300)
     # The MCU thread stamps a change with the clock it read before taking the GIL: on a
     # loaded machine that can be a few ms before t0.
-    assert rec.first_after(t0 - 0.05, (1700, 1300)) is not None
+    assert _wait(lambda: rec.first_after(t0 - 0.05, (1700, 1300)) is not None, timeout=1.0)
     assert sim.logic.watchdog_trips == 1
     assert old_slave is not None
 
