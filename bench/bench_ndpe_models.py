@@ -281,6 +281,75 @@ def choose_light(results: Dict[str, Dict[str, Any]], budget_ms: float) -> str:
     return min(light, key=lambda k: light[k]["rollout"][key]["best_round_p50_ms"])
 
 
+ROWS = [
+    ("eager fp32, no_grad, NCHW", "variants", "eager_fp32"),
+    ("+ inference_mode", "variants", "inference_mode"),
+    ("+ channels-last", "variants", "channels_last"),
+    ("+ jit.freeze (fp32)", "variants", "jit_freeze"),
+    ("bf16 autocast (fp32 weights)", "variants", "bf16_autocast"),
+    ("bf16 weights, channels-last", "variants", "bf16_weights"),
+    ("bf16 weights + jit.freeze", "variants", "bf16_weights_jit_freeze"),
+    ("Estimator, no uncertainty, 224 crop", "rollout", "estimator"),
+    ("Estimator, MC 16, 224 crop", "rollout", "estimator_mc16"),
+    ("**rollout: predict() on 848x800, MC 16, precision auto**", "rollout", "predict_848x800"),
+    ("rollout in fp32 (a CPU without bf16)", "rollout", "predict_848x800_fp32"),
+]
+
+
+def markdown_table(doc: Dict[str, Any]) -> str:
+    """The JSON as a Markdown table: p50 ms (least-disturbed round's p50) per variant and backbone."""
+    names = list(doc["backbones"])
+    lines = ["| ms per image, p50 (best round) | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    for label, group, key in ROWS:
+        cells = []
+        for n in names:
+            v = doc["backbones"][n].get(group, {}).get(key)
+            cells.append("-" if v is None else "%.3g (%.3g)" % (v["p50_ms"], v["best_round_p50_ms"]))
+        lines.append("| %s | %s |" % (label, " | ".join(cells)))
+    b = doc["backbones"]
+    lines.append(
+        "| rollout rate [Hz], median / best round | "
+        + " | ".join(
+            "%.3g / %.3g"
+            % (
+                b[n]["rollout"]["predict_848x800"]["hz"],
+                1000.0 / b[n]["rollout"]["predict_848x800"]["best_round_p50_ms"],
+            )
+            for n in names
+        )
+        + " |"
+    )
+    lines.append(
+        "| fp32 rollout rate [Hz], median / best round | "
+        + " | ".join(
+            "%.3g / %.3g"
+            % (
+                b[n]["rollout"]["predict_848x800_fp32"]["hz"],
+                1000.0 / b[n]["rollout"]["predict_848x800_fp32"]["best_round_p50_ms"],
+            )
+            for n in names
+        )
+        + " |"
+    )
+    lines.append(
+        "| MC-16 cost [ms], paired, bf16 / fp32 | "
+        + " | ".join("%.2g / %.2g" % (b[n]["mc_cost_ms"], b[n]["mc_cost_ms_fp32"]) for n in names)
+        + " |"
+    )
+    lines.append("| peak RSS, rollout process [MB] | " + " | ".join("%.0f" % b[n]["peak_rss_mb"] for n in names) + " |")
+    lines.append(
+        "| bf16 vs fp32 features, rel. L2 | "
+        + " | ".join("%.1f %%" % (100 * b[n]["bf16_feature_rel_err"]) for n in names)
+        + " |"
+    )
+    lines.append(
+        "| parameters [M] / GMAC | "
+        + " | ".join("%.3g / %.3g" % (b[n]["params_m"], b[n]["gmac"]) for n in names)
+        + " |"
+    )
+    return "\n".join(lines)
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--backbones", default=DEFAULT_BACKBONES)
@@ -300,7 +369,12 @@ def main() -> int:
         args = p.parse_args(sys.argv[3:])
         print(json.dumps(worker(name, args) if mode == "--worker" else rss_worker(name, args)))
         return 0
+    p.add_argument("--table", metavar="JSON", help="print an existing result file as a Markdown table and exit")
     args = p.parse_args()
+    if args.table:
+        with open(args.table, encoding="utf-8") as f:
+            print(markdown_table(json.load(f)))
+        return 0
     fwd = [
         "--threads",
         str(args.threads),
