@@ -37,6 +37,7 @@ from diagnostic_updater import Updater
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import Image
 
+from usv_docking.dataset.labels import LabelError, image_from_msg
 from usv_docking.geometry import GeometryError, Pose2D, quaternion_from_yaw, transform3d_from_pose_msg
 from usv_docking.msg import DockPoseEstimate
 from usv_docking.ndpe.infer import Estimator
@@ -45,16 +46,13 @@ from usv_docking.nodes.common import TF_ERRORS, ConfigError, param, run_node
 
 
 def image_array(msg) -> np.ndarray:
-    """The message's pixels as a (H, W[, C]) uint8 array, without cv_bridge (mono8 / bgr8 / rgb8)."""
-    channels = {"mono8": 1, "8UC1": 1, "bgr8": 3, "rgb8": 3, "bgra8": 4, "rgba8": 4}.get(msg.encoding)
-    if channels is None:
-        raise PreprocessError("unsupported image encoding %r (want mono8)" % msg.encoding)
-    expected = msg.height * msg.step
-    if len(msg.data) != expected or msg.step < msg.width * channels:
-        raise PreprocessError("image data is %d bytes, %dx%d step %d says %d" % (
-            len(msg.data), msg.width, msg.height, msg.step, expected))
-    a = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.step)[:, :msg.width * channels]
-    return a if channels == 1 else a.reshape(msg.height, msg.width, channels)
+    """The message's pixels as (H, W) uint8, with the data logger's own reader (the T265 sends mono8)."""
+    if msg.encoding not in ("mono8", "8UC1"):
+        raise PreprocessError("unsupported image encoding %r (the NDPE wants mono8)" % msg.encoding)
+    try:
+        return image_from_msg(msg)
+    except LabelError as e:
+        raise PreprocessError(str(e)) from e
 
 
 class NdpeNode:
