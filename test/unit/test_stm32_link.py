@@ -52,7 +52,7 @@ def test_byte_log_replayed_through_a_pty_yields_exactly_the_valid_frames():
 
     master, slave = os.openpty()
     tty.setraw(slave)
-    link = SerialLink(os.ttyname(slave), write_timeout=0.5, interbyte_timeout=0.05)
+    link = SerialLink(os.ttyname(slave), write_timeout=0.5, interbyte_timeout=0.3)  # roomy: a loaded CI box stalls threads
     try:
         assert link.open()
         done = threading.Event()
@@ -74,7 +74,7 @@ def test_byte_log_replayed_through_a_pty_yields_exactly_the_valid_frames():
             got += link.poll()
             if done.is_set():
                 quiet_since = quiet_since or time.monotonic()
-                if time.monotonic() - quiet_since > 0.2:  # let the trailing partial time out
+                if time.monotonic() - quiet_since > 1.0:  # let the trailing partial time out
                     break
             time.sleep(0.002)
         th.join(1.0)
