@@ -18,7 +18,9 @@
      In the simulator: sim:=true includes sim.launch (simulated T265 topics on /clock and
      its own controller_node on the simulated STM32's pseudo-terminal; drive it by hand as
      sim.launch says) with the explorer driving: roslaunch usv_docking collect.launch sim:=true seed:=3
-     output_dir:=/tmp/sim_data. -->
+     output_dir:=/tmp/sim_data. With pairs:=N it goes on scene after scene (collect_cycler_node:
+     pairs_per_scene:=400 rows, then the simulator's next seeded scene, a new dock mark) and the
+     launch ends after N pairs: roslaunch usv_docking collect.launch sim:=true pairs:=2000. -->
 <launch>
   <arg name="output_dir" default="~/usv_docking/data"/>
   <arg name="dock_source" default="first_odometry"/>  <!-- first_odometry | param | service -->
@@ -29,7 +31,9 @@
   <arg name="controller" default="false"/>  <!-- boat only: controller_node on the STM32 serial port -->
   <arg name="port" default="/dev/ttyUSB0"/>
   <arg name="sim" default="false"/>
-  <arg name="seed" default="0"/>  <!-- sim:=true only: the scene -->
+  <arg name="seed" default="0"/>  <!-- sim:=true only: the (first) scene -->
+  <arg name="pairs" default="0"/>  <!-- sim:=true only: > 0: scene after scene until this many pairs, then exit -->
+  <arg name="pairs_per_scene" default="400"/>  <!-- sim:=true, pairs:=N only -->
 
   <node pkg="usv_docking" type="data_logger_node" name="data_logger" output="screen">
     <rosparam command="load" file="$(find usv_docking)/config/frames.yaml"/>
@@ -55,7 +59,8 @@
   <!-- Simulator: the water world, simulated T265 and STM32, its controller in MANUAL, and
        the explorer driving it. The boat starts docked (the paper's procedure), so the
        first odometry marks the dock; the explorer backs it out and wanders. One scene per
-       launch (seed:=N places another dock); many scenes in one command: rosrun usv_docking sim_dataset. -->
+       launch (seed:=N places another dock) unless pairs:=N, which cycles scenes until N pairs
+       (the offline equivalent, without ROS: rosrun usv_docking sim_dataset). -->
   <group if="$(arg sim)">
     <include file="$(find usv_docking)/launch/sim.launch">
       <arg name="seed" value="$(arg seed)"/>
@@ -65,5 +70,10 @@
       <param name="seed" value="$(arg seed)"/>
     </node>
     <node pkg="rosservice" type="rosservice" name="manual_mode" args="call --wait /controller/set_mode MANUAL"/>
+    <node if="$(eval int(pairs) > 0)" pkg="usv_docking" type="collect_cycler_node" name="collect_cycler"
+          output="screen" required="true">
+      <param name="pairs" value="$(arg pairs)"/>
+      <param name="pairs_per_scene" value="$(arg pairs_per_scene)"/>
+    </node>
   </group>
 </launch>

@@ -410,6 +410,32 @@ def _barrier(dist: DistInfo) -> None:
 # Training.
 
 
+#: ``--optimizer`` choices: the paper's SGD with momentum, or AdamW (momentum is its beta1).
+OPTIMIZERS = ("sgd", "adamw")
+#: ``--lr-schedule`` choices (per epoch, after ``warmup_epochs`` of linear warm-up).
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def make_optimizer(config: "TrainConfig", params: Any) -> torch.optim.Optimizer:
+    """The optimiser ``config.optimizer`` names, with its lr, momentum and weight decay."""
+    if config.optimizer == "adamw":
+        return torch.optim.AdamW(
+            params, lr=config.lr, betas=(config.momentum, 0.999), weight_decay=config.weight_decay
+        )
+    return torch.optim.SGD(params, lr=config.lr, momentum=config.momentum, weight_decay=config.weight_decay)
+
+
+def lr_factor(config: "TrainConfig", epoch: int) -> float:
+    """Multiplier of ``config.lr`` during 0-based ``epoch``: linear warm-up, then constant or cosine to 0."""
+    w = int(config.warmup_epochs)
+    if epoch < w:
+        return (epoch + 1.0) / (w + 1.0)
+    if config.lr_schedule == "cosine":
+        span = max(config.epochs - w, 1)
+        return 0.5 * (1.0 + math.cos(math.pi * (epoch - w) / span))
+    return 1.0
+
+
 @dataclasses.dataclass
 class TrainConfig:
     """Everything a training run is; stored in the checkpoint's ``train_config``.
@@ -426,6 +452,9 @@ class TrainConfig:
     lr: float = 1e-3
     momentum: float = 0.9
     weight_decay: float = 0.0
+    optimizer: str = "sgd"
+    lr_schedule: str = "constant"
+    warmup_epochs: int = 0
     batch_size: int = 32
     seed: int = 0
     val_fraction: float = 0.2
@@ -448,6 +477,12 @@ class TrainConfig:
             raise NdpeError("epochs and batch size must be >= 1")
         if not (self.lr > 0 and math.isfinite(self.lr)) or not 0 <= self.momentum < 1:
             raise NdpeError("lr must be > 0 and momentum in [0, 1)")
+        if self.optimizer not in OPTIMIZERS:
+            raise NdpeError("unknown optimizer %r (known: %s)" % (self.optimizer, ", ".join(OPTIMIZERS)))
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise NdpeError("unknown lr schedule %r (known: %s)" % (self.lr_schedule, ", ".join(LR_SCHEDULES)))
+        if not 0 <= self.warmup_epochs < max(self.epochs, 1):
+            raise NdpeError("warmup_epochs must be in [0, epochs), got %r" % (self.warmup_epochs,))
         if not 0.0 <= self.val_fraction < 1.0:
             raise NdpeError("val_fraction must be in [0, 1), got %r" % (self.val_fraction,))
         if self.mc_samples < 0 or self.mc_samples == 1:
@@ -682,7 +717,7 @@ def fit(
         net = nn.parallel.DistributedDataParallel(
             model, device_ids=[dist.device.index] if dist.device.type == "cuda" else None
         )
-    opt = torch.optim.SGD(net.parameters(), lr=config.lr, momentum=config.momentum, weight_decay=config.weight_decay)
+    opt = make_optimizer(config, net.parameters())
     loss_fn = nn.MSELoss()
     per_rank = config.batch_size // dist.world_size
     if per_rank < 1:
@@ -762,6 +797,8 @@ def fit(
     )
     for epoch in epochs:
         t0 = time.monotonic()
+        for group in opt.param_groups:
+            group["lr"] = config.lr * lr_factor(config, epoch)
         net.train()
         sampler.set_epoch(epoch)
         order = train_idx[np.fromiter(iter(sampler), dtype=np.int64)]
@@ -933,8 +970,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="architecture keyword argument (JSON value), repeatable",
     )
     p.add_argument("--epochs", type=int, default=100, help="default: %(default)s")
-    p.add_argument("--lr", type=float, default=1e-3, help="SGD learning rate (default: %(default)s)")
-    p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum (default: %(default)s)")
+    p.add_argument("--lr", type=float, default=1e-3, help="learning rate (default: %(default)s)")
+    p.add_argument(
+        "--momentum", type=float, default=0.9, help="SGD momentum, or AdamW's beta1 (default: %(default)s)"
+    )
+    p.add_argument(
+        "--optimizer", default="sgd", choices=OPTIMIZERS, help="default: %(default)s (the paper's)"
+    )
+    p.add_argument(
+        "--lr-schedule", default="constant", choices=LR_SCHEDULES, help="per-epoch lr schedule (default: %(default)s)"
+    )
+    p.add_argument(
+        "--warmup-epochs", type=int, default=0, help="linear lr warm-up epochs before the schedule (default: 0)"
+    )
     p.add_argument("--weight-decay", type=float, default=0.0, help="default: %(default)s")
     p.add_argument("--batch-size", type=int, default=32, help="global batch over all processes (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="split / init / shuffle seed (default: %(default)s)")
@@ -980,6 +1028,9 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         lr=args.lr,
         momentum=args.momentum,
         weight_decay=args.weight_decay,
+        optimizer=args.optimizer,
+        lr_schedule=args.lr_schedule,
+        warmup_epochs=args.warmup_epochs,
         batch_size=args.batch_size,
         seed=args.seed,
         val_fraction=args.val_fraction,

@@ -34,6 +34,12 @@ Parameters
     ``~ground_truth_rate`` (Hz, 50), ``~wind_speed`` (m/s, the YAML's mean when
     unset or negative; gusts scale with it), ``~frame_prefix`` (str, ""; prepended to
     every frame id, for several boats on one master).
+Services
+    ``~new_scene`` (std_srvs/Trigger): replace the world with the next seeded
+    scene (seed + 1, + 2, ...: another dock, shoreline and look) with the
+    boat docked in it, as if the T265 had been restarted at the new dock (its
+    odometry starts again at the origin); simulated time runs on. The data
+    collector (``collect_cycler``) uses it for scene after scene in one launch.
 """
 
 from __future__ import annotations
@@ -49,6 +55,7 @@ from geometry_msgs.msg import PoseStamped, TransformStamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image
+from std_srvs.srv import Trigger, TriggerResponse
 
 from usv_docking.dock_memory import pose_from_param
 from usv_docking.geometry import Transform3D
@@ -146,7 +153,10 @@ class SimNode:
         if relative != "":
             # W_T_B = W_T_D * (B_T_D)^-1: start where the dock is seen at `relative`.
             start = scene.dock_pose.compose(pose_from_param(relative, "start_dock_relative").inverse())
+        self.boat_config, self.world_config, self.seed = boat, world, seed
         self.sim = Simulation(boat, world, scene, start_pose=start, seed=seed, render=self.camera)
+        self.scene_index = 0
+        self.scene_request = None  # (threading.Event, [response]) handed from the service to the loop
         self.lock = threading.Lock()
         self.pwm = (NEUTRAL, NEUTRAL)
         self.pwm_time = -math.inf
@@ -161,6 +171,7 @@ class SimNode:
         self.tf = tf2_ros.TransformBroadcaster()
         self.static_tf = tf2_ros.StaticTransformBroadcaster()
         rospy.Subscriber("thrust", ThrustCommand, self.on_thrust, queue_size=5)
+        rospy.Service("~new_scene", Trigger, self.on_new_scene)
         self.info = self.camera_info_msg()
         rospy.loginfo("sim: seed %d, dock at %s, start %s, realtime factor %s, camera %s",
                       seed, tuple(round(v, 2) for v in self.sim.dock_pose), tuple(start), self.rtf, self.camera)
@@ -183,6 +194,44 @@ class SimNode:
         with self.lock:
             self.pwm = (left, right)
             self.pwm_time = self.sim.t
+
+    def on_new_scene(self, _req):
+        """Service thread: ask the loop to swap the world at a step boundary, wait for it."""
+        done, box = threading.Event(), []
+        with self.lock:
+            if self.scene_request is not None:
+                return TriggerResponse(success=False, message="a new scene is already being built")
+            self.scene_request = (done, box)
+        if not done.wait(30.0):
+            return TriggerResponse(success=False, message="the simulator loop did not answer within 30 s")
+        return box[0]
+
+    def _swap_scene(self):
+        """Loop thread: the next seeded scene, the boat docked in it, the clock running on."""
+        with self.lock:
+            request, self.scene_request = self.scene_request, None
+        if request is None:
+            return
+        done, box = request
+        try:
+            self.scene_index += 1
+            seed = self.seed + self.scene_index
+            scene = Scene.random(seed, self.world_config)
+            self.sim = Simulation(self.boat_config, self.world_config, scene, start_pose=scene.dock_pose,
+                                  seed=seed, render=self.camera, start_time=self.sim.t)
+            with self.lock:
+                self.pwm, self.pwm_time = (NEUTRAL, NEUTRAL), -math.inf
+            self.publish_static()
+            d = self.sim.dock_pose
+            msg = "scene %d (seed %d): dock at (%.2f, %.2f, %.2f), boat docked" % (
+                self.scene_index, seed, d.x, d.y, d.yaw)
+            rospy.loginfo("sim: new %s", msg)
+            box.append(TriggerResponse(success=True, message=msg))
+        except Exception as e:  # noqa: BLE001 — answer the caller rather than kill the loop
+            rospy.logerr("sim: new scene failed: %s", e)
+            box.append(TriggerResponse(success=False, message="new scene failed: %s" % e))
+        finally:
+            done.set()
 
     # -- publishing --------------------------------------------------------------
 
@@ -249,6 +298,8 @@ class SimNode:
         wall0, sim0 = time.monotonic(), self.sim.t
         next_gt = 0.0
         while not rospy.is_shutdown():
+            if self.scene_request is not None:
+                self._swap_scene()
             with self.lock:
                 fresh = self.sim.t - self.pwm_time <= self.thrust_timeout
                 left, right = self.pwm if fresh else (NEUTRAL, NEUTRAL)

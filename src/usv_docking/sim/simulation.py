@@ -44,10 +44,12 @@ class Simulation:
     ``scene`` fixes the dock pose and the look; ``start_pose`` is base_link's
     initial pose in W; ``seed`` drives wind gusts, wave phases and VIO noise.
     ``render=False`` skips building the renderer (physics-only runs).
+    ``start_time`` [s] starts the clock there instead of 0 (a new scene in a
+    running simulator: ROS time must not go backwards); the VIO starts afresh.
     """
 
     def __init__(self, boat: BoatConfig, world: WorldConfig, scene: Scene,
-                 start_pose: Pose2D = _ORIGIN, seed: int = 0, render: bool = True):
+                 start_pose: Pose2D = _ORIGIN, seed: int = 0, render: bool = True, start_time: float = 0.0):
         self.boat_config = boat
         self.world_config = world
         self.scene = scene
@@ -62,8 +64,9 @@ class Simulation:
             self.renderer = Renderer(scene, self.camera, self.mount, world.render)
         self.image_period = 1.0 / boat.camera.rate_hz
         self.odometry_period = 1.0 / boat.vio.rate_hz
-        self._next_image = 0.0
-        self._next_odom = 0.0
+        self.boat.t = float(start_time)
+        self._next_image = float(start_time)
+        self._next_odom = float(start_time)
         self.contact_events: List[ContactEvent] = []
 
     @classmethod
