@@ -183,3 +183,20 @@ def test_csv_fallback_reads_the_same_records(data_dir):
     assert issues == [] and [r.key for r in a] == [r.key for r in b] and [r.group for r in a] == [r.group for r in b]
     assert np.allclose([r.label for r in a], [r.label for r in b])
     assert tr.dataset_fingerprint(a) == tr.dataset_fingerprint(b)
+
+
+def test_optimizer_and_lr_schedule_options():
+    cfg = TrainConfig(epochs=10, lr=0.01, optimizer="adamw", lr_schedule="cosine", warmup_epochs=2, momentum=0.8)
+    cfg.validate()
+    opt = tr.make_optimizer(cfg, [torch.nn.Parameter(torch.zeros(3))])
+    assert isinstance(opt, torch.optim.AdamW) and opt.param_groups[0]["betas"][0] == 0.8
+    f = [tr.lr_factor(cfg, e) for e in range(10)]
+    assert f[0] == pytest.approx(1 / 3) and f[1] == pytest.approx(2 / 3)  # linear warm-up
+    assert f[2] == pytest.approx(1.0)  # then cosine from the full lr ...
+    assert all(a > b for a, b in zip(f[2:], f[3:])) and f[9] < 0.05  # ... falling towards 0
+    paper = TrainConfig(epochs=10)
+    assert isinstance(tr.make_optimizer(paper, [torch.nn.Parameter(torch.zeros(3))]), torch.optim.SGD)
+    assert {tr.lr_factor(paper, e) for e in range(10)} == {1.0}  # the paper: constant
+    for bad in (dict(optimizer="rmsprop"), dict(lr_schedule="step"), dict(warmup_epochs=10)):
+        with pytest.raises(NdpeError):
+            TrainConfig(epochs=10, **bad).validate()
