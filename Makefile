@@ -94,6 +94,11 @@ bench-logger: setup links
 bench-docking: setup links
 	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_docking.py
 
+# ndpe_node end to end on the simulator's 30 Hz fisheye, per backbone (+ models/ndpe.pt).
+.PHONY: bench-ndpe
+bench-ndpe: setup links
+	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_ndpe_node.py $(BENCH_ARGS)
+
 lint: $(VENV)/.stamp
 	$(VENV)/bin/ruff check .
 

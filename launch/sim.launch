@@ -4,15 +4,18 @@
 
      roslaunch usv_docking sim.launch [seed:=0] [camera:=true] [realtime_factor:=1.0]
                                       [start:="[6.0, 0.0, 0.0]"] [controller:=true] [dock:=false estimator:=oracle|open_loop|ndpe model:=PATH] [rviz:=false] [wind_speed:=-1]
-                                      [ns:=/] [frame_prefix:=] [port:=/tmp/usv_docking_sim/stm32]
+                                      [ns:=/] [frame_prefix:=] [clock:=true] [port:=/tmp/usv_docking_sim/stm32]
 
      Drive it by hand: rosservice call /controller/set_mode MANUAL, then publish
      geometry_msgs/Twist on /cmd_vel (teleop_twist_keyboard, a joystick, or
      rostopic pub -r 10 /cmd_vel geometry_msgs/Twist '{linear: {x: 0.3}}').
-     For several boats on one master give each its own ns, frame_prefix and port. -->
+     For several boats on one master give each its own ns, frame_prefix and port, and all but
+     one clock:=false (one /clock; the others follow it), e.g. test/rostest/two_boats.test. -->
 <launch>
   <arg name="ns" default="/"/>
   <arg name="frame_prefix" default=""/>
+  <!-- false for every boat but one on a shared master: its simulator follows the other's /clock. -->
+  <arg name="clock" default="true"/>
   <arg name="seed" default="0"/>
   <arg name="camera" default="true"/>
   <arg name="realtime_factor" default="1.0"/>
@@ -42,6 +45,7 @@
       <param name="camera" value="$(arg camera)"/>
       <param name="realtime_factor" value="$(arg realtime_factor)"/>
       <param name="frame_prefix" value="$(arg frame_prefix)"/>
+      <param name="publish_clock" value="$(arg clock)"/>
       <param name="wind_speed" value="$(arg wind_speed)"/>
       <rosparam param="start_dock_relative" subst_value="true">$(arg start)</rosparam>
       <remap from="thrust" to="stm32_sim/applied"/>

@@ -1,5 +1,11 @@
 #!/usr/bin/env python3
-"""rostest: one docking in the simulator; phases in order, judged on ground truth."""
+"""rostest: one docking in the simulator; phases in order, judged on ground truth.
+
+``~boats``: a list of [namespace, frame_prefix] pairs (default one boat, [["", ""]]):
+each docks on its own, judged on its own ground truth, and its tf tree stays
+apart from the others' (its world frame reaches its own dock frame, never
+another boat's base_link).
+"""
 
 import math
 import threading
@@ -8,6 +14,7 @@ import unittest
 
 import rospy
 import rostest
+import tf2_ros
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 
@@ -23,6 +30,29 @@ class DockingTest(unittest.TestCase):
     def test_docks_once(self):
         rospy.init_node("check_docking")
         timeout = rospy.get_param("~timeout", 120.0)
+        boats = [tuple(b) for b in rospy.get_param("~boats", [["", ""]])]
+        tf_buffer = tf2_ros.Buffer()
+        self.tf_listener = tf2_ros.TransformListener(tf_buffer)
+        results = {}
+        threads = [threading.Thread(target=self._watch, args=(ns, timeout, results)) for ns, _ in boats]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+        for ns, prefix in boats:
+            self._judge(ns, *results[ns])
+        if len(boats) > 1:
+            for ns, prefix in boats:
+                world, own_dock = prefix + "camera_odom_frame", prefix + "dock"
+                self.assertTrue(tf_buffer.can_transform(world, own_dock, rospy.Time(0), rospy.Duration(2.0)),
+                                "%s: no tf %s -> %s" % (ns, world, own_dock))
+                for other_ns, other_prefix in boats:
+                    if other_prefix != prefix:
+                        self.assertFalse(tf_buffer.can_transform(world, other_prefix + "base_link", rospy.Time(0)),
+                                         "%s's tf tree reaches %s's base_link" % (ns, other_ns))
+
+    def _watch(self, ns, timeout, results):
+        base = "/" + ns.strip("/") + "/" if ns.strip("/") else "/"
         lock = threading.Lock()
         phases, contacts, truth, dock = [], [], {}, {}
 
@@ -31,15 +61,17 @@ class DockingTest(unittest.TestCase):
                 if not phases or phases[-1] != m.phase:
                     phases.append(m.phase)
 
-        rospy.Subscriber("/pbvs/state", DockingState, on_state, queue_size=50)
-        rospy.Subscriber("/sim/contact", ContactEvent, lambda m: contacts.append(m.impact_speed), queue_size=50)
-        rospy.Subscriber("/sim/ground_truth/odom", Odometry, lambda m: truth.update(p=m.pose.pose, t=m.header.stamp),
-                         queue_size=5)
-        rospy.Subscriber("/sim/ground_truth/dock", PoseStamped, lambda m: dock.update(p=m.pose), queue_size=1)
+        rospy.Subscriber(base + "pbvs/state", DockingState, on_state, queue_size=50)
+        rospy.Subscriber(base + "sim/contact", ContactEvent, lambda m: contacts.append(m.impact_speed), queue_size=50)
+        rospy.Subscriber(base + "sim/ground_truth/odom", Odometry,
+                         lambda m: truth.update(p=m.pose.pose, t=m.header.stamp), queue_size=5)
+        rospy.Subscriber(base + "sim/ground_truth/dock", PoseStamped, lambda m: dock.update(p=m.pose), queue_size=1)
+        results[ns] = (phases, contacts, truth, dock, None)
         deadline = time.monotonic() + 200
         while time.monotonic() < deadline and "t" not in truth:
             time.sleep(0.1)
-        self.assertIn("t", truth, "no simulator ground truth")
+        if "t" not in truth:
+            return
         t0 = truth["t"].to_sec()
         docked_at = None
         while time.monotonic() < deadline:
@@ -54,9 +86,13 @@ class DockingTest(unittest.TestCase):
                 break
             time.sleep(0.1)
         with lock:
-            seen = list(phases)
+            results[ns] = (list(phases), list(contacts), dict(truth), dict(dock), docked_at)
+
+    def _judge(self, ns, seen, contacts, truth, dock, docked_at):
+        timeout = rospy.get_param("~timeout", 120.0)
+        self.assertIn("t", truth, "%s: no simulator ground truth" % (ns or "/"))
         names = [p for p in seen]
-        rospy.loginfo("phases %s, docked at %s s, contacts %s", names, docked_at, contacts)
+        rospy.loginfo("%s: phases %s, docked at %s s, contacts %s", ns or "/", names, docked_at, contacts)
         self.assertIsNotNone(docked_at, "not DOCKED within %.0f s of sim time: phases %s" % (timeout, names))
         self.assertEqual(seen[-1], DockingState.PHASE_DOCKED, names)
         # Phases in order (no fall-back needed from this start).

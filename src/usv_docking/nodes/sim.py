@@ -33,7 +33,9 @@ Parameters
     (Hz, 200), ``~camera`` (bool, true), ``~thrust_timeout`` (s, 0.5),
     ``~ground_truth_rate`` (Hz, 50), ``~wind_speed`` (m/s, the YAML's mean when
     unset or negative; gusts scale with it), ``~frame_prefix`` (str, ""; prepended to
-    every frame id, for several boats on one master).
+    every frame id, for several boats on one master), ``~publish_clock`` (bool,
+    true; false: a second boat's simulator on the same master follows the
+    ``/clock`` the first one publishes instead of pacing itself).
 Services
     ``~new_scene`` (std_srvs/Trigger): replace the world with the next seeded
     scene (seed + 1, + 2, ...: another dock, shoreline and look) with the
@@ -137,6 +139,7 @@ class SimNode:
             raise ConfigError("~physics_rate must be > 0 Hz, got %r" % rate)
         self.dt = 1.0 / rate
         self.camera = param("camera", True, bool)
+        self.publish_clock = param("publish_clock", True, bool)
         self.thrust_timeout = param("thrust_timeout", 0.5, float)
         self.gt_period = 1.0 / param("ground_truth_rate", 50.0, float)
         prefix = param("frame_prefix", "", str)
@@ -293,11 +296,15 @@ class SimNode:
     # -- the loop ------------------------------------------------------------------
 
     def run(self):
-        self.clock_pub.publish(Clock(clock=stamp(self.sim.t)))
+        if self.publish_clock:
+            self.clock_pub.publish(Clock(clock=stamp(self.sim.t)))
         self.publish_static()
         wall0, sim0 = time.monotonic(), self.sim.t
         next_gt = 0.0
         while not rospy.is_shutdown():
+            if not self.publish_clock and self.sim.t + self.dt > rospy.get_time() + 1e-9:
+                time.sleep(0.0005)  # follower: wait for the other simulator's /clock
+                continue
             if self.scene_request is not None:
                 self._swap_scene()
             with self.lock:
@@ -305,7 +312,8 @@ class SimNode:
                 left, right = self.pwm if fresh else (NEUTRAL, NEUTRAL)
             for e in self.sim.step(left, right, self.dt):
                 self.publish_contact(e)
-            self.clock_pub.publish(Clock(clock=stamp(self.sim.t)))
+            if self.publish_clock:
+                self.clock_pub.publish(Clock(clock=stamp(self.sim.t)))
             if self.sim.odometry_due():
                 sample = self.sim.sample_odometry()
                 if sample is not None:  # None: a simulated USB dropout
@@ -316,7 +324,7 @@ class SimNode:
             if self.sim.t >= next_gt:
                 next_gt = self.sim.t + self.gt_period
                 self.publish_ground_truth()
-            if self.rtf > 0.0:
+            if self.rtf > 0.0 and self.publish_clock:
                 ahead = (self.sim.t - sim0) / self.rtf - (time.monotonic() - wall0)
                 if ahead > 0.0:
                     time.sleep(ahead)
