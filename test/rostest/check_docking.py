@@ -39,7 +39,7 @@ class DockingTest(unittest.TestCase):
             th.start()
         for th in threads:
             th.join()
-        for ns, prefix in boats:
+        for ns, _prefix in boats:
             self._judge(ns, *results[ns])
         if len(boats) > 1:
             for ns, prefix in boats:
