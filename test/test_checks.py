@@ -17,7 +17,9 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 VENV38_PY = os.path.join(ROOT, ".venv38", "bin", "python")
-ROSTESTS = sorted(glob.glob(os.path.join(ROOT, "test", "rostest", "*.test")))
+# ndpe.test takes model:=PATH: test/test_ndpe_node.py runs it on a generated checkpoint (and on models/ndpe.pt).
+ROSTESTS = sorted(t for t in glob.glob(os.path.join(ROOT, "test", "rostest", "*.test"))
+                  if os.path.basename(t) != "ndpe.test")
 
 
 def run(cmd, timeout, **kw):
