@@ -69,6 +69,10 @@ supervisor:
   # arrival radius short of the goal; the hull has 0.2 m to spare fore and aft).
   final_lookahead: 1.0           # [m]
   final_goal_inset: 0.0          # [m] the area centre: controller_node creeps onto its goal, and wind or coasting can only push the hull further in
+  # Integral line-of-sight: the carrot moves across the axis by ki * integral of
+  # the cross-track error (at most max), so a crosswind is crabbed against.
+  final_cross_track_ki: 0.1      # [1/s] 0: pure pursuit
+  final_cross_track_max: 0.4     # [m]
   # FINAL -> APPROACH if, before the commit line, the boat is this far off the
   # axis or this far off the dock's heading for final_misalign_time.
   final_max_lateral: 0.55        # [m]

@@ -124,7 +124,10 @@ def test_align_then_final_then_docked_with_goals():
     out = s.update(0.4, in_dock(-0.5, 0.05, 0.0), fs())
     assert out.phase == FINAL
     inset = s.config.final_goal_inset
-    assert local(out.goal) == pytest.approx((inset, 0.0, 0.0), abs=1e-9)  # saturated at the final goal
+    # Saturated at the final goal; laterally half-way (0.5 m of the 1 m lookahead left) between the
+    # boat's offset and the integral aim point (0.1/s * 0.05 m * 0.1 s across the axis).
+    aim = -0.1 * 0.05 * 0.1
+    assert local(out.goal) == pytest.approx((inset, 0.5 * 0.05 + 0.5 * aim, 0.0), abs=1e-9)
     # Inside, but DOCKED only after the dwell (1 s).
     assert s.update(1.0, in_dock(-0.1, 0.0, 0.02), fs()).phase == FINAL
     assert s.update(1.5, in_dock(-0.1, 0.0, 0.02), fs()).phase == FINAL
@@ -177,7 +180,8 @@ def test_final_pauses_while_estimates_are_rejected():
     assert out.phase == FINAL and "paused" in out.reason
     assert out.goal == boat and out.distance_error == pytest.approx(0.0)
     out = s.update(t + 0.2, boat, fs(rejections=0))
-    assert local(out.goal) == pytest.approx((-1.0, 0.0, 0.0), abs=1e-9)
+    # steering again: the carrot, moved across the axis by one 0.1 s step of the cross-track integral
+    assert local(out.goal) == pytest.approx((-1.0, -0.1 * 0.1 * 0.1, 0.0), abs=1e-9)
 
 
 def test_align_falls_back_when_the_boat_drifts_away_from_the_predock_point():
@@ -284,3 +288,33 @@ def test_yaml_is_in_step_with_the_code():
         load_pbvs_config({"filtre": {}})
     assert load_pbvs_config({}).filter == FilterConfig()
     assert load_pbvs_config({"use_sim_time": True}).node == NodeConfig()  # stray scalars are the node's business
+
+
+def test_final_integral_line_of_sight_counters_a_steady_cross_track_error():
+    s = started()
+    t = to_final(s)
+    # Held 0.2 m off the axis, 3 m out (a crosswind): the carrot moves to the other side.
+    ys = []
+    for k in range(1, 101):
+        out = s.update(t + 0.1 * k, in_dock(-3.0, 0.2, 0.0), fs())
+        assert out.phase == FINAL
+        ys.append(local(out.goal)[1])
+    assert ys[0] < 0.0 and all(b < a for a, b in zip(ys, ys[1:]))
+    assert ys[-1] == pytest.approx(-0.1 * 0.2 * 10.0, abs=1e-6)  # ki * y * 10 s
+    for k in range(101, 400):
+        out = s.update(t + 0.1 * k, in_dock(-3.0, 0.2, 0.0), fs())
+    assert local(out.goal)[1] == pytest.approx(-s.config.final_cross_track_max)  # bounded
+    # Close in, the pursuit angle stays that of the lookahead: no steepening into the blocks.
+    near = s.update(t + 40.1, in_dock(-0.3, 0.2, 0.0), fs())
+    gx, gy, _ = local(near.goal)
+    far_angle = math.atan2(-s.config.final_cross_track_max - 0.2, s.config.final_lookahead)
+    assert math.atan2(gy - 0.2, gx + 0.3) == pytest.approx(far_angle, abs=0.05)
+
+
+def test_docked_goal_keeps_the_boats_lateral_offset():
+    s = started()
+    t = to_final(s)
+    for k in range(12):
+        out = s.update(t + 0.1 * k + 0.1, in_dock(-0.1, 0.15, 0.0), fs())
+    assert s.phase == DOCKED
+    assert local(out.goal) == pytest.approx((s.config.final_goal_inset, 0.15, 0.0), abs=1e-9)

@@ -46,9 +46,11 @@ from usv_docking.ndpe.preprocess import NdpeError, crop_resize, normalize
 from usv_docking.ndpe.train import (
     Record,
     TrainConfig,
+    add_recipe_arguments,
     dataset_fingerprint,
     fit,
     load_images,
+    recipe_from_args,
     records_from_dataset_dirs,
     split_indices,
 )
@@ -538,27 +540,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--sizes", default="400,800,1200,1600,2000", help="comma-separated training-set sizes (default: %(default)s)"
     )
-    g.add_argument("--backbone", default="vgg19", help="architecture to train (default: %(default)s)")
-    g.add_argument(
-        "--arch-arg",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="architecture keyword argument, repeatable",
-    )
-    g.add_argument("--epochs", type=int, default=100)
-    g.add_argument("--lr", type=float, default=1e-3)
-    g.add_argument("--batch-size", type=int, default=32)
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--val-fraction", type=float, default=0.2)
-    g.add_argument("--image-size", type=int, default=224)
-    g.add_argument("--pretrained", metavar="PATH")
+    add_recipe_arguments(g)
     return p
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """``ndpe_eval``: exit 0 on success, 2 on a configuration / data / checkpoint error."""
-    from usv_docking.ndpe.train import _parse_kwargs, default_cache_dir
+    from usv_docking.ndpe.train import default_cache_dir
 
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -575,18 +563,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 raise NdpeError("--data-efficiency needs --train-data")
             pool, _ = records_from_dataset_dirs(args.train_data)
             aug = records_from_dataset_dirs(args.augmented_data)[0] if args.augmented_data else None
-            cfg = TrainConfig(
-                backbone=args.backbone,
-                arch_kwargs=_parse_kwargs(args.arch_arg),
-                epochs=args.epochs,
-                lr=args.lr,
-                batch_size=args.batch_size,
-                seed=args.seed,
-                val_fraction=args.val_fraction,
-                image_size=args.image_size,
-                pretrained=args.pretrained,
-                device=args.device,
-            )
+            cfg = TrainConfig(device=args.device, **recipe_from_args(args))
             sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
             res = data_efficiency(
                 pool,

@@ -948,17 +948,9 @@ def _parse_kwargs(items: Sequence[str]) -> Dict[str, Any]:
     return out
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``ndpe_train`` command line."""
-    p = argparse.ArgumentParser(
-        prog="ndpe_train",
-        description="Train the Neural Dock Pose Estimator on dataset folders (paper defaults). "
-        "Multi-GPU / multi-node: torchrun --nproc_per_node N $(which ndpe_train) ...",
-    )
-    p.add_argument(
-        "data", nargs="+", help="dataset folders (of scene folders) or scene folders; add the augmented ones too"
-    )
-    p.add_argument("--out", default="runs/ndpe", help="output folder (default: %(default)s)")
+def add_recipe_arguments(p: Any) -> None:
+    """The training recipe's options (backbone, optimiser, schedule, batch, split, input size,
+    pretrained weights): ``ndpe_train``'s, and ``ndpe_eval --data-efficiency``'s, which trains too."""
     p.add_argument(
         "--backbone", default="vgg19", choices=sorted(MODELS), help="architecture (default: %(default)s, the paper's)"
     )
@@ -974,9 +966,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--momentum", type=float, default=0.9, help="SGD momentum, or AdamW's beta1 (default: %(default)s)"
     )
-    p.add_argument(
-        "--optimizer", default="sgd", choices=OPTIMIZERS, help="default: %(default)s (the paper's)"
-    )
+    p.add_argument("--optimizer", default="sgd", choices=OPTIMIZERS, help="default: %(default)s (the paper's)")
     p.add_argument(
         "--lr-schedule", default="constant", choices=LR_SCHEDULES, help="per-epoch lr schedule (default: %(default)s)"
     )
@@ -992,20 +982,54 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.2,
         help="fraction of source images for validation (default: %(default)s)",
     )
-    p.add_argument(
-        "--no-group-split", action="store_true", help="split rows, not source images (lets augmented copies leak)"
-    )
+    p.add_argument("--image-size", type=int, default=224, help="network input side [px] (default: %(default)s)")
     p.add_argument(
         "--pretrained",
         metavar="PATH",
         help="start from weights: torchvision's vgg19-dcbb9e9d.pth or an NDPE checkpoint (never downloaded)",
+    )
+
+
+def recipe_from_args(args: argparse.Namespace) -> Dict[str, Any]:
+    """The :class:`TrainConfig` fields :func:`add_recipe_arguments` sets, from parsed arguments."""
+    return dict(
+        backbone=args.backbone,
+        arch_kwargs=_parse_kwargs(args.arch_arg),
+        epochs=args.epochs,
+        lr=args.lr,
+        momentum=args.momentum,
+        weight_decay=args.weight_decay,
+        optimizer=args.optimizer,
+        lr_schedule=args.lr_schedule,
+        warmup_epochs=args.warmup_epochs,
+        batch_size=args.batch_size,
+        seed=args.seed,
+        val_fraction=args.val_fraction,
+        image_size=args.image_size,
+        pretrained=args.pretrained,
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``ndpe_train`` command line."""
+    p = argparse.ArgumentParser(
+        prog="ndpe_train",
+        description="Train the Neural Dock Pose Estimator on dataset folders (paper defaults). "
+        "Multi-GPU / multi-node: torchrun --nproc_per_node N $(which ndpe_train) ...",
+    )
+    p.add_argument(
+        "data", nargs="+", help="dataset folders (of scene folders) or scene folders; add the augmented ones too"
+    )
+    p.add_argument("--out", default="runs/ndpe", help="output folder (default: %(default)s)")
+    add_recipe_arguments(p)
+    p.add_argument(
+        "--no-group-split", action="store_true", help="split rows, not source images (lets augmented copies leak)"
     )
     p.add_argument("--resume", metavar="LAST_PT", help="continue the run saved in this last.pt")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N (default: %(default)s)")
     p.add_argument(
         "--cache-dir", help="preprocessed-image cache (default: $USV_DOCKING_CACHE or ~/.cache/usv_docking/ndpe)"
     )
-    p.add_argument("--image-size", type=int, default=224, help="network input side [px] (default: %(default)s)")
     p.add_argument(
         "--mc-samples",
         type=int,
@@ -1022,27 +1046,14 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     return TrainConfig(
         data=list(args.data),
         out=args.out,
-        backbone=args.backbone,
-        arch_kwargs=_parse_kwargs(args.arch_arg),
-        epochs=args.epochs,
-        lr=args.lr,
-        momentum=args.momentum,
-        weight_decay=args.weight_decay,
-        optimizer=args.optimizer,
-        lr_schedule=args.lr_schedule,
-        warmup_epochs=args.warmup_epochs,
-        batch_size=args.batch_size,
-        seed=args.seed,
-        val_fraction=args.val_fraction,
         group_by_source=not args.no_group_split,
-        pretrained=args.pretrained,
         resume=args.resume,
         device=args.device,
         cache_dir=args.cache_dir,
-        image_size=args.image_size,
         mc_samples=args.mc_samples,
         save_every=args.save_every,
         progress=not args.quiet,
+        **recipe_from_args(args),
     )
 
 

@@ -28,7 +28,14 @@ x = -0.75, see :mod:`usv_docking.pbvs.success`):
   projection onto it, saturating at D * (``final_goal_inset``, 0, 0). Chasing
   a point on the axis ahead of it makes the boat converge onto the axis
   instead of cutting the corner to D, and it only ever asks for turning and
-  driving forward. The goal sits slightly inside D because the controller
+  driving forward. Two refinements for the crosswind that pushed hulls into
+  the side blocks: integral line-of-sight guidance (the carrot moves
+  ``final_cross_track_ki`` * integral of the cross-track error, at most
+  ``final_cross_track_max``, to the other side of the axis, so a steady drift
+  is crabbed against instead of settling off the axis), and inside the last
+  ``final_lookahead`` the carrot's lateral offset blends toward the boat's own,
+  so the pursuit angle stays what it was at ``final_lookahead`` instead of
+  steepening into the blocks as the carrot stops at the final goal. The goal sits slightly inside D because the controller
   stops within its arrival radius short of the goal, and the hull has only
   0.2 m to spare fore and aft. After ``final_pause_rejections`` consecutive
   rejected estimates the goal becomes the boat's own pose (pause): the
@@ -36,8 +43,10 @@ x = -0.75, see :mod:`usv_docking.pbvs.success`):
   resumes once the filter accepts an estimate or re-initialises.
 * DOCKED: the footprint is inside the docking area with ``docked_margin`` to
   spare and the heading error below ``docked_heading_tol``, continuously for
-  ``docked_dwell``. The goal stays the final goal D * (``final_goal_inset``,
-  0, 0), which the boat is then within the controller's arrival radius of, so
+  ``docked_dwell``. The goal is the final goal D * (``final_goal_inset``,
+  y, 0) at the boat's own lateral offset y (the hull cannot move sideways, and a
+  goal beside it would make the controller turn toward it), which the boat is
+  then within the controller's arrival radius of, so
   the controller is neutral but for lining up the yaw, and it drives back in
   if a current pushes the boat out. It follows the belief (not a pose latched
   in the world), so a VIO pose jump is corrected once the filter recovers;
@@ -151,6 +160,10 @@ class SupervisorConfig:
                                     lo_open=True)
     final_goal_inset: float = config_param(0.0, "m", "final goal this far inside D along x (controller stops short)",
                                      -0.5, 0.5)
+    final_cross_track_ki: float = config_param(0.1, "1/s", "FINAL integral line-of-sight gain on the cross-track "
+                                               "error (0: pure pursuit)", 0.0, 5.0)
+    final_cross_track_max: float = config_param(0.4, "m", "FINAL carrot moved at most this far across the axis",
+                                                0.0, 2.0)
     final_max_lateral: float = config_param(0.55, "m", "FINAL -> APPROACH beyond this off the axis (before commit)",
                                       0.0, 5.0, lo_open=True)
     final_max_heading: float = config_param(0.7, "rad", "FINAL -> APPROACH beyond this heading error (40 deg)", 0.0,
@@ -316,6 +329,9 @@ class DockingSupervisor:
         self._misaligned_since: Optional[float] = None
         self._docked_since: Optional[float] = None
         self._goal: Optional[Pose2D] = None
+        self._cross_track_integral = 0.0  # [m]: ki * integral of the cross-track error in FINAL
+        self._t_last: Optional[float] = None
+        self._t_prev: Optional[float] = None
 
     @classmethod
     def from_params(cls, supervisor: Optional[Mapping[str, Any]] = None,
@@ -356,6 +372,7 @@ class DockingSupervisor:
         """
         phase0 = self.phase
         belief = filter_state.belief if filter_state.initialised else None
+        self._t_prev, self._t_last = self._t_last, t
         self._check_aborts(t, filter_state, belief)
 
         d_T_b = None
@@ -392,6 +409,7 @@ class DockingSupervisor:
         self._t_phase = t
         self._misaligned_since = None
         self._docked_since = None
+        self._cross_track_integral = 0.0
         if phase == ABORTED:
             self._goal = None
 
@@ -462,6 +480,11 @@ class DockingSupervisor:
             self._misaligned_since = self._docked_since = None
             self.reason = "FINAL: paused, %d consecutive estimates rejected (%s)" % (n_rej, fs.last_reason)
             return
+        if self._t_prev is not None and c.final_cross_track_ki > 0.0:
+            dt = min(max(t - self._t_prev, 0.0), 0.5)  # a long gap (paused, no odometry) does not wind up
+            lim = c.final_cross_track_max
+            self._cross_track_integral = min(lim, max(-lim, self._cross_track_integral
+                                                      + c.final_cross_track_ki * b.y * dt))
         misaligned = abs(b.y) > c.final_max_lateral or abs(yaw_err) > c.final_max_heading
         if misaligned and b.x < self.commit_x:
             if self._misaligned_since is None:
@@ -497,7 +520,10 @@ class DockingSupervisor:
             self._goal = world_T_base
             self.reason = "DOCKED: holding still, %d consecutive estimates rejected" % fs.consecutive_rejections
         else:
-            self._goal = belief.compose(Pose2D(c.final_goal_inset, 0.0, 0.0))
+            # At the boat's own lateral offset: the hull cannot move sideways, and a goal beside it
+            # would have the controller turn toward it inside the dock.
+            b = belief.inverse().compose(world_T_base)
+            self._goal = belief.compose(Pose2D(c.final_goal_inset, b.y, 0.0))
             if not self.reason.startswith("docked:"):
                 self.reason = "DOCKED: holding at the final goal"
 
@@ -506,6 +532,16 @@ class DockingSupervisor:
         return belief.compose(Pose2D(self.predock_x, 0.0, 0.0))
 
     def _carrot(self, belief: Pose2D, b: Pose2D) -> Pose2D:
-        """FINAL's goal: on the axis, ``final_lookahead`` ahead of the boat, at most the final goal; D's yaw."""
-        carrot_x = min(b.x + self.config.final_lookahead, self.config.final_goal_inset)
-        return belief.compose(Pose2D(carrot_x, 0.0, 0.0))
+        """FINAL's goal: ``final_lookahead`` ahead of the boat, at most the final goal; D's yaw.
+
+        Laterally: the axis, moved across it by the cross-track integral; within
+        the last ``final_lookahead`` blended toward the boat's own offset, so the
+        pursuit angle atan((y_aim - y) / lookahead) stays what it was there.
+        """
+        c = self.config
+        lookahead = c.final_lookahead
+        carrot_x = min(b.x + lookahead, c.final_goal_inset)
+        aim_y = -self._cross_track_integral
+        near = min(1.0, max(0.0, 1.0 - (carrot_x - b.x) / lookahead))
+        carrot_y = near * b.y + (1.0 - near) * aim_y
+        return belief.compose(Pose2D(carrot_x, carrot_y, 0.0))
