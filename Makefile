@@ -73,12 +73,11 @@ links:
 test: setup links
 	tools/run_tests.sh $(TEST_ARGS)
 
-# The docking demo. The shipped NDPE model does not exist yet, so the dock
-# estimates come from the simulator's oracle (ground truth + noise); set
-# DEMO_ESTIMATOR=ndpe once models/ndpe.pt is trained.
-DEMO_ESTIMATOR ?= oracle
+# The docking demo: the shipped NDPE model (models/ndpe.pt) on the simulated
+# fisheye; DEMO_ESTIMATOR=oracle (ground truth + noise) or open_loop for the baselines.
+DEMO_ESTIMATOR ?= $(if $(wildcard models/ndpe.pt),ndpe,oracle)
 demo: setup links
-	@echo "demo: estimator $(DEMO_ESTIMATOR)$(if $(filter oracle,$(DEMO_ESTIMATOR)), (simulator ground truth + noise; no NDPE model is shipped yet))"
+	@echo "demo: estimator $(DEMO_ESTIMATOR)$(if $(filter oracle,$(DEMO_ESTIMATOR)), (simulator ground truth + noise))"
 	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home rosrun usv_docking docking_trial --estimator $(DEMO_ESTIMATOR) --seed 5 --start 6.0 1.5 0.6
 
 # Benchmarks: JSON under bench/results/, one summary line last.

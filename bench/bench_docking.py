@@ -110,7 +110,8 @@ def main(argv=None):
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--trials", type=int, default=int(os.environ.get("BENCH_TRIALS", "20")))
-    p.add_argument("--methods", default=os.environ.get("BENCH_METHODS", "oracle,open_loop"))
+    shipped = os.path.isfile(os.path.join(ROOT, "models", "ndpe.pt"))
+    p.add_argument("--methods", default=os.environ.get("BENCH_METHODS", ("ndpe," if shipped else "") + "oracle,open_loop"))
     p.add_argument("--realtime-factor", type=float, default=float(os.environ.get("BENCH_RTF", "3")))
     a = p.parse_args(argv)
     starts = trial_starts(a.trials)

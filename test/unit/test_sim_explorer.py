@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -65,3 +66,15 @@ def test_generated_labels_match_ground_truth_within_vio_drift(tmp_path):
         # A short scene: VIO drift is centimetres (sim_boat.yaml: ~0.5 % of distance, 3 mm/sqrt(s)).
         assert e < 0.15, (r.index, e)
         assert abs(wrap_angle(r.label_yaw - float(r.extras["true_yaw"]))) < math.radians(3)
+
+
+def test_randomized_background_keeps_labels_and_records_it(tmp_path):
+    import yaml
+
+    from usv_docking.dataset.store import load_dataset
+
+    scenes = generate(str(tmp_path), pairs=8, seed=7, pairs_per_scene=8, progress=False, randomize_background=True)
+    ds = load_dataset(str(tmp_path))
+    assert not ds.issues and len([r for _s, r in ds.records()]) == 8
+    with open(os.path.join(scenes[0], "meta.yaml")) as f:
+        assert yaml.safe_load(f)["extra"]["randomize_background"] is True

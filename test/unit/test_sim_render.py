@@ -185,3 +185,21 @@ def test_simulation_publishes_frames_at_30_hz_of_simulated_time():
     gaps = np.diff(stamps)
     assert gaps.min() >= 0.030 - 1e-9 and gaps.max() <= 0.035 + 1e-9  # 1/30 s on the 5 ms physics grid
     assert np.mean(gaps) == pytest.approx(1.0 / 30.0, abs=1e-3)
+
+
+def test_background_yaw_offset_turns_the_sky_and_shore_but_not_the_dock():
+    q = _renderer(params=QUIET)
+    pose = _at(Pose2D(-5.0, 0.0, 0.0))
+    mask = q.dock_mask(pose)
+    a = q.render(pose, 0.0).astype(int)
+    q.background_yaw_offset = math.pi
+    b = q.render(pose, 0.0).astype(int)
+    q.background_yaw_offset = 2 * math.pi  # a whole turn: the same background again
+    c = q.render(pose, 0.0).astype(int)
+    q.background_yaw_offset = 0.0
+    sky = np.zeros_like(mask)
+    sky[:300] = True
+    sky &= ~mask
+    assert np.abs(a[sky] - b[sky]).mean() > 2.0  # the shoreline and sky moved
+    assert np.abs(a[sky] - c[sky]).mean() < 0.5
+    assert mask.sum() > 500 and np.array_equal(q.dock_mask(pose), mask)

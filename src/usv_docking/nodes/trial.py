@@ -154,7 +154,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0, help="simulator seed (scene, dock, gusts, VIO) [0]")
     p.add_argument("--start", type=float, nargs=3, default=[6.0, 1.0, 0.4], metavar=("X", "Y", "YAW"),
                    help="the dock seen from base_link at start [m m rad] [6 1 0.4]")
-    p.add_argument("--estimator", default="oracle", help="dock estimates: oracle [oracle]")
+    p.add_argument("--estimator", default="oracle", help="dock estimates: ndpe (models/ndpe.pt) | oracle | open_loop [oracle]")
     p.add_argument("--timeout", type=float, default=120.0, help="simulated seconds to dock [120]")
     p.add_argument("--realtime-factor", type=float, default=1.0, help="simulator pacing [1]")
     p.add_argument("--json", action="store_true", help="also print the outcome as one JSON line")

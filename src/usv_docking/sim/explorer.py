@@ -113,13 +113,17 @@ class Explorer:
 
 def generate(out_dir: str, pairs: int, seed: int = 0, pairs_per_scene: int = 400, max_scene_seconds: float = 240.0,
              boat_yaml: Optional[str] = None, world_yaml: Optional[str] = None, labeler_config: Optional[Dict] = None,
-             progress: bool = True) -> List[str]:
+             progress: bool = True, randomize_background: bool = False) -> List[str]:
     """Write a simulated dataset of ``pairs`` image–label pairs into scene folders under ``out_dir``.
 
     Scene ``k`` uses simulator seed ``seed + k`` (a new dock placement, look
     and shoreline). The dock pose is marked in the VIO frame at the start,
     as the paper's operator does; labels then come from VIO, drift included.
-    Returns the scene folders written.
+    ``randomize_background``: every frame's background (sky, sun, shoreline)
+    is rotated by a random azimuth, so the shoreline says nothing about the
+    boat's pose and a model trained on the data has to find the dock (domain
+    randomisation; without it a network memorises each scene's shoreline and
+    fails on new ones). Returns the scene folders written.
     """
     from usv_docking.control.cascade import CascadeController, ControlInputs, ManualCommand, Mode
     from usv_docking.dataset.labels import LabelerConfig, OdometrySample, PairLabeler
@@ -147,6 +151,7 @@ def generate(out_dir: str, pairs: int, seed: int = 0, pairs_per_scene: int = 400
         ctrl = CascadeController()
         mount = Pose2D.make(*sim.mount.base_T_pose.inverse().to_pose2d())  # base_link in camera_pose_frame
         labeler = PairLabeler(cfg, camera_T_base=mount)
+        bg_rng = np.random.default_rng([seed + k, 77])
         writer = None
         odom = None
         target = min(pairs_per_scene, pairs - written)
@@ -168,12 +173,14 @@ def generate(out_dir: str, pairs: int, seed: int = 0, pairs_per_scene: int = 400
                                  frames={"world": "camera_odom_frame", "base": "base_link"},
                                  topics={"image": "/camera/fisheye1/image_raw", "odom": "/camera/odom/sample"},
                                  extra={"sim_seed": seed + k, "generator": "usv_docking.sim.explorer",
-                                        "filters": cfg.to_dict()})
+                                        "filters": cfg.to_dict(), "randomize_background": bool(randomize_background)})
                 path = next_scene_dir(out_dir)
                 writer = SceneWriter(path, meta, extra_columns=("true_x", "true_y", "true_yaw"), fsync_images=False)
                 scenes.append(path)
             if writer is None or not sim.image_due() or odom is None:
                 continue
+            if randomize_background and sim.renderer is not None:
+                sim.renderer.background_yaw_offset = float(bg_rng.uniform(0.0, 2.0 * math.pi))
             stamp, img = sim.render_image()
             sample = OdometrySample(int(round(odom.time * 1e9)), odom.pose2d() if odom.is_finite() else
                                     Pose2D(math.nan, math.nan, math.nan),
@@ -206,9 +213,12 @@ def main(argv=None) -> int:
     p.add_argument("--pairs-per-scene", type=int, default=400, help="pairs per scene [default: 400]")
     p.add_argument("--boat-config", default=None)
     p.add_argument("--world-config", default=None)
+    p.add_argument("--randomize-background", action="store_true",
+                   help="rotate every frame's sky and shoreline by a random azimuth (training data: the model "
+                        "must find the dock, not memorise the shore)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     scenes = generate(a.out, a.pairs, a.seed, a.pairs_per_scene, boat_yaml=a.boat_config, world_yaml=a.world_config,
-                      progress=not a.quiet)
+                      progress=not a.quiet, randomize_background=a.randomize_background)
     print("sim_dataset: %d scenes in %s" % (len(scenes), a.out))
     return 0

@@ -88,6 +88,10 @@ class Renderer:
             np.concatenate([self.panorama[:, -Wp // 2:], self.panorama, self.panorama[:, :Wp // 2]], axis=1))
         self._pano_scale = (Wp / TWO_PI, params.panorama_height / math.pi)
         self._pano_offset = Wp // 2
+        #: [rad] rotates the whole background (sky, sun, shore, glitter) about the vertical: 0 in the
+        #: simulator; the dataset generator's --randomize-background draws one per frame so that
+        #: a model cannot read the boat's heading off the shoreline and must look at the dock.
+        self.background_yaw_offset = 0.0
         self.wave_texture = _build_wave_texture(scene, params)
         self._wave_layers = _wave_layers(scene, params)
         # Ray tables in the optical frame: the coarse one with a one-cell margin
@@ -207,7 +211,8 @@ class Renderer:
         c, s = math.cos(yaw_cam), math.sin(yaw_cam)
         # Azimuth relative to the optical axis heading is continuous over the
         # whole view (the seam is behind the camera); BORDER_WRAP does the rest.
-        az = np.arctan2(-s * d[:, 0] + c * d[:, 1], c * d[:, 0] + s * d[:, 1]) + yaw_cam
+        az = np.arctan2(-s * d[:, 0] + c * d[:, 1], c * d[:, 0] + s * d[:, 1]) + (
+            (yaw_cam + self.background_yaw_offset) % TWO_PI)
         el = np.arcsin(np.clip(d[:, 2], -1.0, 1.0))
         sx, sy = self._pano_scale
         gx = (az * sx + (self._pano_offset - 0.5)).astype(np.float32).reshape(self._map_shape)
