@@ -91,7 +91,7 @@ bench-logger: setup links
 	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_logger.py
 
 bench-docking: setup links
-	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_docking.py
+	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_docking.py $(BENCH_ARGS)
 
 # ndpe_node end to end on the simulator's 30 Hz fisheye, per backbone (+ models/ndpe.pt).
 .PHONY: bench-ndpe

@@ -113,6 +113,8 @@ def main(argv=None):
     shipped = os.path.isfile(os.path.join(ROOT, "models", "ndpe.pt"))
     p.add_argument("--methods", default=os.environ.get("BENCH_METHODS", ("ndpe," if shipped else "") + "oracle,open_loop"))
     p.add_argument("--realtime-factor", type=float, default=float(os.environ.get("BENCH_RTF", "3")))
+    p.add_argument("--out", default=os.environ.get("BENCH_OUT", "docking"),
+                   help="result name under bench/results/: NAME.json and NAME_trajectories.png [docking]")
     a = p.parse_args(argv)
     starts = trial_starts(a.trials)
     results = {}
@@ -137,13 +139,13 @@ def main(argv=None):
                       s["wind"]), flush=True)
         results[method] = {"summary": summarise(per), "per_trial": per}
     os.makedirs(os.path.join(ROOT, "bench", "results"), exist_ok=True)
-    plot(results, os.path.join(ROOT, "bench", "results", "docking_trajectories.png"))
+    plot(results, os.path.join(ROOT, "bench", "results", a.out + "_trajectories.png"))
     out = {"methods": {m: dict(results[m]["summary"], per_trial=[{k: v for k, v in t.items() if k != "path"}
                                                                   for t in results[m]["per_trial"]])
                        for m in results},
            "trials": a.trials, "starts": starts, "wall_s": time.monotonic() - t0,
            "success_rule": "footprint inside 1.5x1.5 m area, heading error <= 20 deg, <= 120 s, no contact > 0.5 m/s"}
-    with open(os.path.join(ROOT, "bench", "results", "docking.json"), "w") as f:
+    with open(os.path.join(ROOT, "bench", "results", a.out + ".json"), "w") as f:
         json.dump(out, f, indent=1)
     print("bench-docking: " + "; ".join("%s %d/%d docked (median %.2f m, %.1f deg, %.0f s)" % (
         m, s["successes"], s["trials"], s["final_pos_err_m_median"] or float("nan"),
