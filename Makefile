@@ -73,11 +73,12 @@ links:
 test: setup links
 	tools/run_tests.sh $(TEST_ARGS)
 
-# The docking demo: the shipped NDPE model (models/ndpe.pt) on the simulated
-# fisheye; DEMO_ESTIMATOR=oracle (ground truth + noise) or open_loop for the baselines.
-DEMO_ESTIMATOR ?= $(if $(wildcard models/ndpe.pt),ndpe,oracle)
+# The docking demo. The shipped NDPE model (models/ndpe.pt) runs with
+# DEMO_ESTIMATOR=ndpe, but it does not dock yet (docs/model_card.md), so the
+# default estimates come from the simulator's oracle (ground truth + noise).
+DEMO_ESTIMATOR ?= oracle
 demo: setup links
-	@echo "demo: estimator $(DEMO_ESTIMATOR)$(if $(filter oracle,$(DEMO_ESTIMATOR)), (simulator ground truth + noise))"
+	@echo "demo: estimator $(DEMO_ESTIMATOR)$(if $(filter oracle,$(DEMO_ESTIMATOR)), (simulator ground truth + noise; the shipped NDPE model does not dock yet: make demo DEMO_ESTIMATOR=ndpe to see it try))"
 	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home rosrun usv_docking docking_trial --estimator $(DEMO_ESTIMATOR) --seed 5 --start 6.0 1.5 0.6
 
 # Benchmarks: JSON under bench/results/, one summary line last.
