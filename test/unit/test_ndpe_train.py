@@ -200,3 +200,15 @@ def test_optimizer_and_lr_schedule_options():
     for bad in (dict(optimizer="rmsprop"), dict(lr_schedule="step"), dict(warmup_epochs=10)):
         with pytest.raises(NdpeError):
             TrainConfig(epochs=10, **bad).validate()
+
+
+def test_val_by_scene_keeps_whole_scenes_on_one_side():
+    recs = [Record("x.png", (1.0, 0.0, 0.0), "d/scene_%03d/%06d" % (s, i), "scene_%03d/%06d" % (s, i))
+            for s in range(10) for i in range(7)]
+    by_scene = tr.split_groups(recs, TrainConfig(val_by_scene=True))
+    tr_idx, va_idx = split_indices(len(recs), 0.2, 0, by_scene)
+    scenes = lambda idx: {recs[i].group.split("/")[0] for i in idx}  # noqa: E731
+    assert len(scenes(va_idx)) == 2 and not scenes(tr_idx) & scenes(va_idx)
+    assert tr.split_groups(recs, TrainConfig())[3] == recs[3].group  # default: by source image
+    assert tr.split_groups(recs, TrainConfig(group_by_source=False)) is None
+    assert tr.config_from_args(tr.build_parser().parse_args(["d/", "--val-by-scene"])).val_by_scene

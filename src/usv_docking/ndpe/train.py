@@ -308,6 +308,18 @@ def load_images(
     return out
 
 
+def split_groups(records: Sequence[Record], config: "TrainConfig") -> Optional[List[str]]:
+    """What the train/validation split keeps together: whole scenes (``val_by_scene``: the
+    validation loss then measures generalisation to scenes never trained on, and picks the
+    best epoch on it), source images (the default: an augmented copy stays with its
+    original), or nothing (rows)."""
+    if config.val_by_scene:
+        return [r.group.rsplit("/", 1)[0] for r in records]
+    if config.group_by_source:
+        return [r.group for r in records]
+    return None
+
+
 def split_indices(
     n: int, val_fraction: float, seed: int, groups: Optional[Sequence[str]] = None
 ) -> Tuple[np.ndarray, np.ndarray]:
@@ -459,6 +471,7 @@ class TrainConfig:
     seed: int = 0
     val_fraction: float = 0.2
     group_by_source: bool = True
+    val_by_scene: bool = False
     pretrained: Optional[str] = None
     resume: Optional[str] = None
     device: str = "auto"
@@ -920,14 +933,14 @@ def train(config: TrainConfig) -> TrainResult:
             ck = load_checkpoint(config.resume)
             tc = ck.get("train_config") or {}
             # A resumed run is the recorded run: same split, architecture and input size.
-            for k in ("seed", "val_fraction", "group_by_source", "backbone", "image_size"):
+            for k in ("seed", "val_fraction", "group_by_source", "val_by_scene", "backbone", "image_size"):
                 if k in tc and tc[k] != getattr(config, k):
                     if dist.is_main:
                         _log.warning("--resume: using the run's %s=%r, not %r", k, tc[k], getattr(config, k))
                     setattr(config, k, tc[k])
         records, images, info = prepare_data(config, dist)
         labels = np.array([r.label for r in records], dtype=np.float64)
-        groups = [r.group for r in records] if config.group_by_source else None
+        groups = split_groups(records, config)
         train_idx, val_idx = split_indices(len(records), config.val_fraction, config.seed, groups)
         return fit(images, labels, train_idx, val_idx, config, dist, info)
     finally:
@@ -1025,6 +1038,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--no-group-split", action="store_true", help="split rows, not source images (lets augmented copies leak)"
     )
+    p.add_argument(
+        "--val-by-scene",
+        action="store_true",
+        help="validate on whole scenes never trained on (generalisation; picks the best epoch on it)",
+    )
     p.add_argument("--resume", metavar="LAST_PT", help="continue the run saved in this last.pt")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N (default: %(default)s)")
     p.add_argument(
@@ -1047,6 +1065,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         data=list(args.data),
         out=args.out,
         group_by_source=not args.no_group_split,
+        val_by_scene=args.val_by_scene,
         resume=args.resume,
         device=args.device,
         cache_dir=args.cache_dir,
