@@ -38,12 +38,10 @@ default, MC samples from the checkpoint). Writes ``bench/results/ndpe_node.json`
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import platform
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -54,6 +52,8 @@ from typing import Any, Dict, List, Optional, Tuple
 
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(_ROOT, "src"))
+
+from usv_docking.nodes.trial import free_port  # noqa: E402
 
 DEFAULT_OUTPUT = os.path.join(_ROOT, "bench", "results", "ndpe_node.json")
 SHIPPED = os.path.join(_ROOT, "models", "ndpe.pt")
@@ -67,12 +67,6 @@ def _percentile(v: List[float], q: float) -> float:
         return float("nan")
     k = min(len(s) - 1, max(0, int(round(q / 100.0 * (len(s) - 1)))))
     return s[k]
-
-
-def free_port() -> int:
-    with contextlib.closing(socket.socket(socket.AF_INET, socket.SOCK_STREAM)) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 # ----------------------------------------------------------------------------

@@ -8,11 +8,7 @@ import socket
 import subprocess
 import time
 
-
-def free_port() -> int:
-    with contextlib.closing(socket.socket(socket.AF_INET, socket.SOCK_STREAM)) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from usv_docking.nodes.trial import free_port  # noqa: F401 — re-exported for the tests
 
 
 @contextlib.contextmanager

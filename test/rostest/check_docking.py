@@ -18,9 +18,9 @@ import tf2_ros
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 
-from usv_docking.geometry import pose2d_from_pose_msg, relative_pose, wrap_angle
+from usv_docking.geometry import pose2d_from_pose_msg, relative_pose
 from usv_docking.msg import ContactEvent, DockingState
-from usv_docking.pbvs.success import inside_docking_area
+from usv_docking.pbvs.success import docking_success
 
 ORDER = [DockingState.PHASE_SEARCH, DockingState.PHASE_APPROACH, DockingState.PHASE_ALIGN,
          DockingState.PHASE_FINAL, DockingState.PHASE_DOCKED]
@@ -101,8 +101,9 @@ class DockingTest(unittest.TestCase):
         rel = relative_pose(d, boat)
         rospy.loginfo("final (truth): %.2f m, %.2f m off the axis, heading error %.1f deg",
                       rel.x, rel.y, math.degrees(rel.yaw))
-        self.assertTrue(inside_docking_area(boat, d), "hull footprint not inside the docking area: %s" % (rel,))
-        self.assertLess(abs(wrap_angle(rel.yaw)), math.radians(20))
+        judged = docking_success(boat, d)  # the trials' rule: footprint inside the area, heading <= 20 deg
+        self.assertTrue(judged.inside, "hull footprint not inside the docking area: %s" % (rel,))
+        self.assertTrue(judged.success, judged.reason)
         self.assertFalse([c for c in contacts if c > 0.5], "hull contact faster than 0.5 m/s: %s" % contacts)
 
 

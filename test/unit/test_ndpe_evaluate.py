@@ -8,24 +8,12 @@ import os
 
 import numpy as np
 import pytest
-from test_ndpe_synth import write_synthetic_scene
+from test_ndpe_synth import TINY, write_synthetic_scene
 
 from usv_docking.ndpe import evaluate as ev
 from usv_docking.ndpe import train as tr
 from usv_docking.ndpe.train import Record
 
-TINY = [
-    "--backbone",
-    "resnet_lite",
-    "--arch-arg",
-    "widths=[8,8,16,16,32]",
-    "--arch-arg",
-    "hidden=32",
-    "--arch-arg",
-    "pool=2",
-    "--image-size",
-    "32",
-]
 PNG = b"\x89PNG\r\n\x1a\n"
 
 

@@ -20,6 +20,21 @@ from usv_docking.geometry import Pose2D
 X_RANGE, Y_RANGE, YAW_RANGE = (1.0, 9.0), (-2.0, 2.0), (-0.6, 0.6)
 
 
+#: ndpe_train / ndpe_eval arguments for a tiny, fast resnet_lite on 32 px synthetic images.
+TINY = [
+    "--backbone",
+    "resnet_lite",
+    "--arch-arg",
+    "widths=[8,8,16,16,32]",
+    "--arch-arg",
+    "hidden=32",
+    "--arch-arg",
+    "pool=2",
+    "--image-size",
+    "32",
+]
+
+
 def random_labels(n: int, rs: np.random.RandomState) -> np.ndarray:
     """(n, 3) labels uniformly in the synthetic ranges."""
     return np.stack([rs.uniform(*X_RANGE, n), rs.uniform(*Y_RANGE, n), rs.uniform(*YAW_RANGE, n)], axis=1)

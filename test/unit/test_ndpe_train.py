@@ -8,25 +8,12 @@ import os
 import numpy as np
 import pytest
 import torch
-from test_ndpe_synth import synthetic_arrays, write_synthetic_scene
+from test_ndpe_synth import TINY, synthetic_arrays, write_synthetic_scene
 
 from usv_docking.ndpe import train as tr
 from usv_docking.ndpe.checkpoint import load_checkpoint
 from usv_docking.ndpe.preprocess import NdpeError, PreprocessParams
 from usv_docking.ndpe.train import Record, TrainConfig, fit, records_from_csv, records_from_dataset_dirs, split_indices
-
-TINY = [
-    "--backbone",
-    "resnet_lite",
-    "--arch-arg",
-    "widths=[8,8,16,16,32]",
-    "--arch-arg",
-    "hidden=32",
-    "--arch-arg",
-    "pool=2",
-    "--image-size",
-    "32",
-]
 
 
 @pytest.fixture(scope="module")

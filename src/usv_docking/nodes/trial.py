@@ -22,11 +22,11 @@ import threading
 import time
 from typing import Dict, List, Optional
 
-SUCCESS_HEADING = math.radians(20.0)
 CONTACT_LIMIT = 0.5  # [m/s]
 
 
 def free_port() -> int:
+    """A free TCP port on loopback (for a private ROS master); the one helper tests and benches use."""
     with contextlib.closing(socket.socket(socket.AF_INET, socket.SOCK_STREAM)) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -64,9 +64,9 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator) -> Dict:
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
 
-    from usv_docking.geometry import pose2d_from_pose_msg, relative_pose, wrap_angle
+    from usv_docking.geometry import pose2d_from_pose_msg, relative_pose
     from usv_docking.msg import ContactEvent, DockingState
-    from usv_docking.pbvs.success import inside_docking_area
+    from usv_docking.pbvs.success import docking_success
 
     names = {DockingState.PHASE_IDLE: "IDLE", DockingState.PHASE_SEARCH: "SEARCH",
              DockingState.PHASE_APPROACH: "APPROACH", DockingState.PHASE_ALIGN: "ALIGN",
@@ -136,12 +136,11 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator) -> Dict:
               "path": st["path"], "wall_s": time.monotonic() - wall0}
     if truth is not None and dock is not None:
         rel = relative_pose(dock, truth[1])  # the boat in the dock frame
-        inside = inside_docking_area(truth[1], dock)
-        result.update(final_pos_err_m=math.hypot(rel.x, rel.y), final_x_m=rel.x, final_y_m=rel.y,
-                      final_yaw_err_deg=math.degrees(abs(wrap_angle(rel.yaw))), inside_area=bool(inside),
+        judged = docking_success(truth[1], dock)  # the trials' rule: footprint inside, heading <= 20 deg
+        result.update(final_pos_err_m=judged.position_error, final_x_m=rel.x, final_y_m=rel.y,
+                      final_yaw_err_deg=math.degrees(abs(judged.yaw_error)), inside_area=bool(judged.inside),
                       dock=list(dock))
-        result["success"] = bool(inside and abs(wrap_angle(rel.yaw)) <= SUCCESS_HEADING
-                                 and end_at is not None and end_at <= timeout
+        result["success"] = bool(judged.success and end_at is not None and end_at <= timeout
                                  and result["contacts_over_limit"] == 0)
     else:
         result["success"] = False

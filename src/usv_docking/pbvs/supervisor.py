@@ -330,8 +330,7 @@ class DockingSupervisor:
         self._docked_since: Optional[float] = None
         self._goal: Optional[Pose2D] = None
         self._cross_track_integral = 0.0  # [m]: ki * integral of the cross-track error in FINAL
-        self._t_last: Optional[float] = None
-        self._t_prev: Optional[float] = None
+        self._t_last: Optional[float] = None  # the previous update's time
 
     @classmethod
     def from_params(cls, supervisor: Optional[Mapping[str, Any]] = None,
@@ -372,7 +371,9 @@ class DockingSupervisor:
         """
         phase0 = self.phase
         belief = filter_state.belief if filter_state.initialised else None
-        self._t_prev, self._t_last = self._t_last, t
+        # Step since the previous cycle; a long gap (paused, no odometry) must not wind anything up.
+        dt = 0.0 if self._t_last is None else min(max(t - self._t_last, 0.0), 0.5)
+        self._t_last = t
         self._check_aborts(t, filter_state, belief)
 
         d_T_b = None
@@ -390,7 +391,7 @@ class DockingSupervisor:
             self._search(t, world_T_base, belief)
         else:
             assert belief is not None and d_T_b is not None  # _check_aborts aborted otherwise
-            self._dock_phases(t, belief, world_T_base, d_T_b, filter_state)
+            self._dock_phases(t, dt, belief, world_T_base, d_T_b, filter_state)
 
         dist = heading = float("nan")
         if self._goal is not None and world_T_base is not None:
@@ -443,8 +444,9 @@ class DockingSupervisor:
             self._goal = None
             self.reason = "SEARCH: waiting for consistent dock estimates"
 
-    def _dock_phases(self, t: float, belief: Pose2D, world_T_base: Pose2D, b: Pose2D, fs: FilterState) -> None:
-        """APPROACH, ALIGN and FINAL; ``b`` is the boat in D."""
+    def _dock_phases(self, t: float, dt: float, belief: Pose2D, world_T_base: Pose2D, b: Pose2D,
+                     fs: FilterState) -> None:
+        """APPROACH, ALIGN and FINAL; ``b`` is the boat in D, ``dt`` [s] the step since the last cycle."""
         c, geo = self.config, self.geometry
         predock = self._predock(belief)
         to_p = math.hypot(b.x - self.predock_x, b.y)
@@ -480,11 +482,9 @@ class DockingSupervisor:
             self._misaligned_since = self._docked_since = None
             self.reason = "FINAL: paused, %d consecutive estimates rejected (%s)" % (n_rej, fs.last_reason)
             return
-        if self._t_prev is not None and c.final_cross_track_ki > 0.0:
-            dt = min(max(t - self._t_prev, 0.0), 0.5)  # a long gap (paused, no odometry) does not wind up
-            lim = c.final_cross_track_max
-            self._cross_track_integral = min(lim, max(-lim, self._cross_track_integral
-                                                      + c.final_cross_track_ki * b.y * dt))
+        lim = c.final_cross_track_max
+        self._cross_track_integral = min(lim, max(-lim, self._cross_track_integral
+                                                  + c.final_cross_track_ki * b.y * dt))
         misaligned = abs(b.y) > c.final_max_lateral or abs(yaw_err) > c.final_max_heading
         if misaligned and b.x < self.commit_x:
             if self._misaligned_since is None:
