@@ -88,3 +88,31 @@ def test_training_evaluation_and_rollout_share_one_function():
     # train and infer are where the pixels actually go through it
     assert train.crop_resize is pp.crop_resize and infer.crop_resize is pp.crop_resize
     assert evaluate.load_images is train.load_images  # evaluation reads images through training's loader
+
+
+def test_horizon_band_keeps_the_water_line_strip_at_the_output_aspect():
+    img = np.zeros((800, 848), dtype=np.uint8)
+    img[277:523, :] = 200  # the central 247 rows of 848 columns (384 x 112 has that aspect) bright
+    p = PreprocessParams(size=384, crop="horizon_band", height=112)
+    assert p.shape == (112, 384)
+    out = crop_resize(img, p)
+    assert out.shape == (112, 384) and out.flags["C_CONTIGUOUS"]
+    ref = cv2.resize(img[276:523, :], (384, 112), interpolation=cv2.INTER_AREA)
+    assert np.array_equal(out, ref)
+    assert out[2:-2].min() == 200  # the strip fills the input; sky and near water are gone
+    assert preprocess(img, p).shape == (1, 112, 384)
+    assert PreprocessParams.from_dict(p.to_dict()) == p
+    # a band taller than the image keeps the whole height
+    assert crop_resize(np.zeros((40, 60), np.uint8), PreprocessParams(size=30, crop="horizon_band", height=40)).shape == (
+        40,
+        30,
+    )
+
+
+def test_square_params_serialise_as_before_the_height_field():
+    assert "height" not in PreprocessParams().to_dict()  # old readers and cache keys unchanged
+    assert PreprocessParams.from_dict({"size": 224, "crop": "center_square", "mean": 0.449, "std": 0.226, "interpolation": "area"}).shape == (224, 224)
+    for bad in ({"height": 7, "crop": "horizon_band"}, {"height": 100}, {"height": 1.5, "crop": "horizon_band"}):
+        with pytest.raises(PreprocessError):
+            PreprocessParams(**bad)
+    assert PreprocessParams(size=64, height=64).shape == (64, 64)

@@ -89,6 +89,25 @@ def test_cli_writes_checkpoints_csv_and_figure(data_dir, tmp_path):
     assert len(os.listdir(cache)) == 1 and os.listdir(cache)[0].endswith("_32.npy")
 
 
+def test_horizon_band_run_trains_caches_and_rolls_out(data_dir, tmp_path):
+    from usv_docking.ndpe.infer import Estimator
+
+    out, cache = str(tmp_path / "band"), str(tmp_path / "cache")
+    args = [data_dir, "--out", out, "--epochs", "2", "--lr", "0.01", "--batch-size", "8", "--cache-dir", cache]
+    args += ["--quiet", "--device", "cpu"] + TINY + ["--crop", "horizon_band", "--image-height", "16"]
+    assert tr.main(args) == 0
+    best = load_checkpoint(os.path.join(out, "best.pt"))
+    assert best["preprocess"]["crop"] == "horizon_band" and best["preprocess"]["height"] == 16
+    assert best["train_config"]["crop"] == "horizon_band"
+    cached = np.load(os.path.join(cache, os.listdir(cache)[0]), mmap_mode="r")
+    assert cached.shape == (40, 16, 32)
+    est = Estimator.load(os.path.join(out, "best.pt"), device="cpu", mc_samples=4)
+    e = est.predict(np.full((60, 70), 90, np.uint8))
+    assert np.all(np.isfinite([e.x, e.y, e.yaw])) and e.cov.shape == (3, 3)
+    with pytest.raises(NdpeError, match="preprocessing makes"):
+        fit(np.zeros((4, 32, 32), np.uint8), np.zeros((4, 3)), [0, 1], [2, 3], TrainConfig(crop="horizon_band", image_size=32, image_height=16))
+
+
 def test_paper_defaults():
     cfg = tr.config_from_args(tr.build_parser().parse_args(["data/"]))
     assert (cfg.lr, cfg.momentum, cfg.batch_size, cfg.epochs, cfg.val_fraction, cfg.backbone, cfg.image_size) == (

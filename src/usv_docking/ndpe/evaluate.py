@@ -401,9 +401,8 @@ def data_efficiency(
     aug = list(augmented or [])
     if not originals or not heldout:
         raise NdpeError("data efficiency needs original training records and held-out records")
-    from usv_docking.ndpe.preprocess import PreprocessParams
 
-    params = PreprocessParams(size=base.image_size)
+    params = base.preprocess_params()
     combined = originals + aug
     images = load_images(combined, params, cache_dir, progress=progress)
     labels = np.array([r.label for r in combined], dtype=np.float64)

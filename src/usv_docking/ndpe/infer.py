@@ -154,7 +154,7 @@ class Estimator:
         self._backbone: nn.Module = _Backbone(self.model)
         self.jit = False
         if jit:
-            example = torch.zeros(1, 1, params.size, params.size, device=self.device, dtype=self.dtype)
+            example = torch.zeros((1, 1) + params.shape, device=self.device, dtype=self.dtype)
             example = example.contiguous(memory_format=torch.channels_last)
             try:
                 # torch 2.13 marks TorchScript deprecated; it still works and still pays (docs/ndpe.md).
@@ -222,7 +222,7 @@ class Estimator:
 
     def warmup(self, n: int = 2) -> None:
         """Run ``n`` forwards on a grey image (oneDNN picks its kernels on the first calls)."""
-        img = np.full((self.params.size, self.params.size), 128, dtype=np.uint8)
+        img = np.full(self.params.shape, 128, dtype=np.uint8)
         for _ in range(max(0, int(n))):
             self.predict_prepared(img)
 
@@ -244,15 +244,15 @@ class Estimator:
     def predict_prepared(self, batch_u8: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """Estimates for images already through :func:`~usv_docking.ndpe.preprocess.crop_resize`.
 
-        :param batch_u8: (S, S) or (B, S, S) uint8 with S = ``params.size``.
+        :param batch_u8: (H, W) or (B, H, W) uint8 with (H, W) = ``params.shape``.
         :returns: ``(pred (B, 3) [m, m, rad], cov (B, 3, 3))``; cov is zeros when mc_samples is 0.
         """
         a = np.asarray(batch_u8)
         if a.ndim == 2:
             a = a[None]
-        s = self.params.size
-        if a.ndim != 3 or a.shape[1:] != (s, s) or a.dtype != np.uint8:
-            raise NdpeError("predict_prepared needs (B, %d, %d) uint8, got %s %s" % (s, s, a.dtype, a.shape))
+        h, w = self.params.shape
+        if a.ndim != 3 or a.shape[1:] != (h, w) or a.dtype != np.uint8:
+            raise NdpeError("predict_prepared needs (B, %d, %d) uint8, got %s %s" % (h, w, a.dtype, a.shape))
         det, samples = self._forward(a)
         if samples is None:
             pred = self.labels.denormalize(det)

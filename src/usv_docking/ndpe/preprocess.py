@@ -10,6 +10,17 @@ Pipeline (the paper: "cropped and resized to a 224 x 224 monochrome image using 
       -> float32 / 255                [0, 1]
       -> (v - mean) / std             fixed constants stored in the checkpoint
 
+The paper's centre square spends most of its pixels on sky and near water: the
+dock floats at the water line, a thin strip across the middle of the image. The
+second crop, ``horizon_band``, keeps that strip at a higher resolution for the
+same pixel count::
+
+      -> horizon band                 the full width W and the central W * height / size
+                                      rows (848 x 247 for 384 x 112), i.e. the same aspect
+                                      as the output, so nothing is stretched
+      -> resize to size x height      cv2.resize(..., INTER_AREA): 848 -> 384 (2.2 source
+                                      px per input px, against 3.6 for the 224 square)
+
 The first three steps (:func:`crop_resize`) stay in uint8, so training caches
 their output once per dataset (224 x 224 bytes per image) and an epoch never
 decodes a PNG; :func:`normalize` is the cheap last step, applied per batch.
@@ -25,7 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Dict, Mapping, Optional
+from typing import Any, Dict, Mapping, Optional, Tuple
 
 import cv2
 import numpy as np
@@ -35,6 +46,7 @@ __all__ = [
     "PreprocessError",
     "PreprocessParams",
     "ENCODINGS",
+    "CROPS",
     "to_grey",
     "crop_resize",
     "normalize",
@@ -63,8 +75,11 @@ IMAGENET_GREY_STD = 0.226
 class PreprocessParams:
     """Preprocessing constants, serialised into every checkpoint.
 
-    :param size: side of the square network input [px] (the paper: 224).
-    :param crop: ``"center_square"``: the central ``min(H, W)`` square (the only crop implemented).
+    :param size: width of the network input [px], and its height for the square crop (the paper: 224).
+    :param crop: ``"center_square"``: the central ``min(H, W)`` square (the paper), or
+        ``"horizon_band"``: full width, the central rows in the output's aspect.
+    :param height: network input height [px] for ``horizon_band`` (0, the default, means square:
+        ``size``); must be 0 or ``size`` for ``center_square``.
     :param mean: subtracted after scaling to [0, 1] (unitless).
     :param std: divided by after subtracting the mean (unitless, > 0).
     :param interpolation: OpenCV resize method name; ``"area"`` (cv2.INTER_AREA).
@@ -75,12 +90,24 @@ class PreprocessParams:
     mean: float = IMAGENET_GREY_MEAN
     std: float = IMAGENET_GREY_STD
     interpolation: str = "area"
+    height: int = 0
+
+    @property
+    def shape(self) -> Tuple[int, int]:
+        """(rows, columns) of :func:`crop_resize`'s output."""
+        return (self.height or self.size, self.size)
 
     def __post_init__(self) -> None:
         if not isinstance(self.size, int) or isinstance(self.size, bool) or not 8 <= self.size <= 4096:
             raise PreprocessError("preprocess size must be an integer in [8, 4096], got %r" % (self.size,))
-        if self.crop != "center_square":
-            raise PreprocessError("unknown crop %r (known: 'center_square')" % (self.crop,))
+        if self.crop not in CROPS:
+            raise PreprocessError("unknown crop %r (known: %s)" % (self.crop, ", ".join(repr(c) for c in CROPS)))
+        if not isinstance(self.height, int) or isinstance(self.height, bool) or not (
+            self.height == 0 or 8 <= self.height <= 4096
+        ):
+            raise PreprocessError("preprocess height must be 0 (square) or an integer in [8, 4096], got %r" % (self.height,))
+        if self.crop == "center_square" and self.height not in (0, self.size):
+            raise PreprocessError("crop 'center_square' is square: height must be 0 or %d, got %d" % (self.size, self.height))
         if self.interpolation not in _INTERPOLATIONS:
             raise PreprocessError(
                 "unknown interpolation %r (known: %s)" % (self.interpolation, ", ".join(sorted(_INTERPOLATIONS)))
@@ -91,8 +118,15 @@ class PreprocessParams:
             raise PreprocessError("preprocess std must be a finite number > 0, got %r" % (self.std,))
 
     def to_dict(self) -> Dict[str, Any]:
-        """Plain mapping (for the checkpoint and JSON)."""
-        return dataclasses.asdict(self)
+        """Plain mapping (for the checkpoint and JSON).
+
+        ``height`` is left out while it is 0 (square), so square checkpoints and cache keys
+        stay what they were before the field existed, and older readers still load them.
+        """
+        d = dataclasses.asdict(self)
+        if not d["height"]:
+            del d["height"]
+        return d
 
     @classmethod
     def from_dict(cls, d: Optional[Mapping[str, Any]]) -> "PreprocessParams":
@@ -108,6 +142,9 @@ class PreprocessParams:
         except TypeError as e:
             raise PreprocessError("bad preprocessing parameters %r: %s" % (dict(d), e)) from e
 
+
+#: The crops :class:`PreprocessParams` knows.
+CROPS = ("center_square", "horizon_band")
 
 _INTERPOLATIONS = {"area": cv2.INTER_AREA, "linear": cv2.INTER_LINEAR}
 
@@ -150,19 +187,25 @@ def to_grey(image: Any, encoding: Optional[str] = None) -> np.ndarray:
 
 
 def crop_resize(image: Any, params: PreprocessParams, encoding: Optional[str] = None) -> np.ndarray:
-    """Grey, centre-crop to a square and resize: the cacheable uint8 part of the preprocessing.
+    """Grey, crop and resize: the cacheable uint8 part of the preprocessing.
 
-    :returns: (size, size) uint8, C-contiguous.
+    :returns: ``params.shape`` uint8, C-contiguous.
     :raises PreprocessError: see :func:`to_grey`.
     """
     grey = to_grey(image, encoding)
     h, w = grey.shape
-    s = min(h, w)
-    y0, x0 = (h - s) // 2, (w - s) // 2
-    square = grey[y0 : y0 + s, x0 : x0 + s]
-    if s == params.size:
-        return np.ascontiguousarray(square)
-    return cv2.resize(square, (params.size, params.size), interpolation=_INTERPOLATIONS[params.interpolation])
+    out_h, out_w = params.shape
+    if params.crop == "horizon_band":
+        rows = min(h, max(1, int(round(w * out_h / float(out_w)))))
+        y0 = (h - rows) // 2
+        region = grey[y0 : y0 + rows, :]
+    else:
+        s = min(h, w)
+        y0, x0 = (h - s) // 2, (w - s) // 2
+        region = grey[y0 : y0 + s, x0 : x0 + s]
+    if region.shape == (out_h, out_w):
+        return np.ascontiguousarray(region)
+    return cv2.resize(region, (out_w, out_h), interpolation=_INTERPOLATIONS[params.interpolation])
 
 
 def normalize(images_uint8: Any, params: PreprocessParams) -> Any:
@@ -183,7 +226,7 @@ def normalize(images_uint8: Any, params: PreprocessParams) -> Any:
 def preprocess(image: Any, params: PreprocessParams, encoding: Optional[str] = None) -> np.ndarray:
     """The whole preprocessing of one image: :func:`crop_resize` then :func:`normalize`.
 
-    :returns: float32 (1, size, size), ready to become a (1, 1, size, size) batch.
+    :returns: float32 (1, rows, columns) (``params.shape``), ready to become a batch of one.
     :raises PreprocessError: wrong dtype, shape or encoding.
     """
     return normalize(crop_resize(image, params, encoding), params)[None, :, :]

@@ -64,7 +64,7 @@ from usv_docking.ndpe.checkpoint import (
     save_checkpoint,
 )
 from usv_docking.ndpe.model import MODELS, NDPENet, build_model, load_pretrained
-from usv_docking.ndpe.preprocess import NdpeError, PreprocessParams, crop_resize, normalize
+from usv_docking.ndpe.preprocess import CROPS, NdpeError, PreprocessParams, crop_resize, normalize
 from usv_docking.ndpe.uncertainty import calibrate_cov_scale, wrap_angles
 
 __all__ = [
@@ -270,20 +270,20 @@ def load_images(
     workers: int = 2,
     build: bool = True,
 ) -> np.ndarray:
-    """(N, size, size) uint8: every record's image through :func:`crop_resize`, cached when ``cache_dir``.
+    """(N, rows, columns) uint8 (``params.shape``): every record's image through :func:`crop_resize`, cached when ``cache_dir``.
 
     A cache hit returns a read-only memory map. ``build=False`` only waits
     for / opens an existing cache (the non-building ranks of a DDP run).
     :raises NdpeError: an unreadable image (names the file).
     """
-    n, s = len(records), params.size
+    n, shape = len(records), params.shape
     path = None
     if cache_dir is not None:
         path = cache_path(cache_dir, fingerprint or dataset_fingerprint(records), params)
         if os.path.isfile(path):
             try:
                 arr = np.load(path, mmap_mode="r")
-                if arr.shape == (n, s, s) and arr.dtype == np.uint8:
+                if arr.shape == (n,) + shape and arr.dtype == np.uint8:
                     return arr
                 _log.warning("NDPE cache %s has shape %s, rebuilding", path, arr.shape)
             except (OSError, ValueError) as e:
@@ -292,7 +292,7 @@ def load_images(
             raise NdpeError("NDPE cache %s missing after the building rank finished" % path)
     from tqdm import tqdm
 
-    out = np.empty((n, s, s), dtype=np.uint8)
+    out = np.empty((n,) + shape, dtype=np.uint8)
     with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:  # cv2 releases the GIL while decoding
         it = pool.map(lambda r: _read_one(r.image, params), records)
         for i, img in enumerate(tqdm(it, total=n, desc="preprocess", unit="img", disable=not progress, leave=False)):
@@ -477,6 +477,8 @@ class TrainConfig:
     device: str = "auto"
     cache_dir: Optional[str] = None
     image_size: int = 224
+    crop: str = "center_square"
+    image_height: int = 0
     mc_samples: int = 16
     save_every: int = 1
     progress: bool = True
@@ -500,6 +502,11 @@ class TrainConfig:
             raise NdpeError("val_fraction must be in [0, 1), got %r" % (self.val_fraction,))
         if self.mc_samples < 0 or self.mc_samples == 1:
             raise NdpeError("mc_samples must be 0 or >= 2")
+        self.preprocess_params()
+
+    def preprocess_params(self) -> PreprocessParams:
+        """The preprocessing this run trains with (``image_size``, ``crop``, ``image_height``)."""
+        return PreprocessParams(size=self.image_size, crop=self.crop, height=self.image_height)
 
 
 class TrainResult(NamedTuple):
@@ -682,7 +689,12 @@ def fit(
     val_idx = np.asarray(val_idx, dtype=np.int64)
     if len(train_idx) < 2:
         raise NdpeError("need at least 2 training images, got %d" % len(train_idx))
-    params = PreprocessParams(size=int(images.shape[1]))
+    params = config.preprocess_params()
+    if tuple(images.shape[1:]) != params.shape:
+        if config.crop == "center_square" and images.ndim == 3 and images.shape[1] == images.shape[2]:
+            params = PreprocessParams(size=int(images.shape[1]))  # square images given directly: their size
+        else:
+            raise NdpeError("images are %s, the preprocessing makes %s" % (tuple(images.shape[1:]), params.shape))
     writes = dist.is_main and config.write_files
     resume: Optional[Dict[str, Any]] = None
     if config.resume:
@@ -905,7 +917,7 @@ def prepare_data(config: TrainConfig, dist: DistInfo) -> Tuple[List[Record], np.
     if not records:
         raise NdpeError("no usable rows in %s" % ", ".join(config.data))
     fp = dataset_fingerprint(records)
-    params = PreprocessParams(size=config.image_size)
+    params = config.preprocess_params()
     cache_dir = config.cache_dir or default_cache_dir()
     builder = dist.local_rank == 0
     images = None
@@ -933,7 +945,7 @@ def train(config: TrainConfig) -> TrainResult:
             ck = load_checkpoint(config.resume)
             tc = ck.get("train_config") or {}
             # A resumed run is the recorded run: same split, architecture and input size.
-            for k in ("seed", "val_fraction", "group_by_source", "val_by_scene", "backbone", "image_size"):
+            for k in ("seed", "val_fraction", "group_by_source", "val_by_scene", "backbone", "image_size", "crop", "image_height"):
                 if k in tc and tc[k] != getattr(config, k):
                     if dist.is_main:
                         _log.warning("--resume: using the run's %s=%r, not %r", k, tc[k], getattr(config, k))
@@ -995,7 +1007,22 @@ def add_recipe_arguments(p: Any) -> None:
         default=0.2,
         help="fraction of source images for validation (default: %(default)s)",
     )
-    p.add_argument("--image-size", type=int, default=224, help="network input side [px] (default: %(default)s)")
+    p.add_argument(
+        "--image-size", type=int, default=224, help="network input side (width) [px] (default: %(default)s)"
+    )
+    p.add_argument(
+        "--crop",
+        choices=CROPS,
+        default="center_square",
+        help="center_square: the paper's central square; horizon_band: the full-width strip around the "
+        "water line where the dock floats, at a higher resolution (default: %(default)s)",
+    )
+    p.add_argument(
+        "--image-height",
+        type=int,
+        default=0,
+        help="network input height [px] for --crop horizon_band (0: square) (default: %(default)s)",
+    )
     p.add_argument(
         "--pretrained",
         metavar="PATH",
@@ -1019,6 +1046,8 @@ def recipe_from_args(args: argparse.Namespace) -> Dict[str, Any]:
         seed=args.seed,
         val_fraction=args.val_fraction,
         image_size=args.image_size,
+        crop=args.crop,
+        image_height=args.image_height,
         pretrained=args.pretrained,
     )
 
