@@ -118,6 +118,18 @@ def test_success_rule_heading_limit_is_20_degrees():
     assert side.inside and not side.success
 
 
+def test_a_hull_resting_against_a_side_wall_is_docked():
+    from usv_docking.pbvs.success import EDGE_TOLERANCE
+
+    # bench seed 116: pressed onto the arm's inner face by a 3.6 m/s crosswind, the contact
+    # projection left a corner 2e-8 m past the area's edge
+    against = docking_success(in_dock(0.06, 0.3599997, math.radians(3.3e-5)), DOCK)
+    assert -1e-7 < against.margin < 0.0 and against.inside and against.success
+    assert EDGE_TOLERANCE == pytest.approx(1e-3)
+    over = docking_success(in_dock(0.06, MARGIN_ACROSS + 2 * EDGE_TOLERANCE, 0.0), DOCK)
+    assert not over.inside and not over.success
+
+
 def test_wall_layout():
     back, left, right = dock_wall_polygons()
     assert back == [(0.75, -1.25), (1.25, -1.25), (1.25, 1.25), (0.75, 1.25)]

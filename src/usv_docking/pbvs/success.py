@@ -54,6 +54,7 @@ __all__ = [
     "turning_radius",
     "docking_errors",
     "docking_success",
+    "EDGE_TOLERANCE",
     "polygons_overlap",
     "hull_wall_contact",
 ]
@@ -219,16 +220,25 @@ def docking_errors(world_T_base: Pose2D, world_T_dock: Pose2D) -> DockingErrors:
     )
 
 
+#: [m] How far past the area's edge a corner may lie and still count as inside: the
+#: docking area is closed, and a hull resting against a block's inner face sits on
+#: its edge, where the simulator's contact projection leaves it to within rounding
+#: (a corner 2e-8 m "outside" in one trial). One millimetre is far below anything a
+#: boat or a camera could tell apart, and far above floating-point noise.
+EDGE_TOLERANCE = 1e-3
+
+
 def docking_success(world_T_base: Pose2D, world_T_dock: Pose2D, hull: HullGeometry = DEFAULT_HULL,
                     dock: DockGeometry = DEFAULT_DOCK,
                     max_heading_error: float = SUCCESS_MAX_HEADING_ERROR) -> SuccessResult:
     """The trials' success rule: footprint fully inside the area and |heading error| <= 20 deg.
 
     Both poses are true (not estimated) poses in one frame. ``max_heading_error`` in rad.
+    "Inside" includes the edge, to :data:`EDGE_TOLERANCE`: a hull against a wall is docked.
     """
     err = docking_errors(world_T_base, world_T_dock)
     margin = area_margin(world_T_base, world_T_dock, hull, dock)
-    inside = margin >= 0.0
+    inside = margin >= -EDGE_TOLERANCE
     heading_ok = abs(err.yaw) <= max_heading_error
     if inside and heading_ok:
         reason = "docked: footprint inside with %.2f m to spare, heading error %.1f deg" % (
