@@ -108,6 +108,25 @@ def test_horizon_band_run_trains_caches_and_rolls_out(data_dir, tmp_path):
         fit(np.zeros((4, 32, 32), np.uint8), np.zeros((4, 3)), [0, 1], [2, 3], TrainConfig(crop="horizon_band", image_size=32, image_height=16))
 
 
+def test_hflip_mirrors_image_and_label_together():
+    from usv_docking.ndpe.train import mirror_batch
+
+    x = torch.arange(2 * 3 * 4, dtype=torch.float32).reshape(2, 1, 3, 4)
+    y = np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
+    y_m = -y
+    out, yo = mirror_batch(x, y, y_m, np.array([False, True]))
+    assert torch.equal(out[0], x[0]) and torch.equal(out[1, 0, :, 0], x[1, 0, :, 3])
+    assert np.array_equal(yo, [[1.0, 2.0, 3.0], [-4.0, -5.0, -6.0]])
+    assert torch.equal(mirror_batch(x, y, y_m, np.array([False, False]))[0], x)
+    # end to end: the flag trains and is recorded
+    images, labels = synthetic_arrays(12, 32, seed=3)
+    cfg = TrainConfig(backbone="resnet_lite", arch_kwargs={"widths": [8, 8, 16, 16, 32], "hidden": 32, "pool": 2},
+                      epochs=2, lr=1e-3, batch_size=4, write_files=False, progress=False, mc_samples=0,
+                      device="cpu", hflip=True, optimizer="adamw")
+    res = fit(images, labels, np.arange(8), np.arange(8, 12), cfg)
+    assert res.checkpoint["train_config"]["hflip"] is True and np.isfinite(res.best_val_loss)
+
+
 def test_paper_defaults():
     cfg = tr.config_from_args(tr.build_parser().parse_args(["data/"]))
     assert (cfg.lr, cfg.momentum, cfg.batch_size, cfg.epochs, cfg.val_fraction, cfg.backbone, cfg.image_size) == (

@@ -472,6 +472,7 @@ class TrainConfig:
     val_fraction: float = 0.2
     group_by_source: bool = True
     val_by_scene: bool = False
+    hflip: bool = False
     pretrained: Optional[str] = None
     resume: Optional[str] = None
     device: str = "auto"
@@ -552,6 +553,20 @@ def _batch_tensor(images: np.ndarray, idx: np.ndarray, params: PreprocessParams,
     batch = torch.from_numpy(np.ascontiguousarray(images[np.sort(idx)]))
     x = normalize(batch.to(device, non_blocking=True), params).unsqueeze(1)
     return x.contiguous(memory_format=torch.channels_last)
+
+
+def mirror_batch(
+    x: torch.Tensor, y_norm: np.ndarray, y_norm_mirrored: np.ndarray, flip: np.ndarray
+) -> Tuple[torch.Tensor, np.ndarray]:
+    """``--hflip``: images ``x`` (B, 1, H, W) mirrored left-right where ``flip`` (B bools), and
+    their normalised labels swapped for the mirrored ones (those of (x, -y, -yaw))."""
+    flip = np.asarray(flip, dtype=bool)
+    if not flip.any():
+        return x, y_norm
+    fi = torch.from_numpy(np.flatnonzero(flip)).to(x.device)
+    x = x.clone()
+    x[fi] = x[fi].flip(-1)
+    return x, np.where(flip[:, None], y_norm_mirrored, y_norm)
 
 
 def _evaluate_split(
@@ -736,6 +751,11 @@ def fit(
                     len(report["skipped"]),
                 )
     labels_norm = stats.normalize(labels)
+    # The mirror image of a view is the view of the mirrored world: the camera sits on the
+    # centreline with its principal point on the centre column (config/sim_boat.yaml), both
+    # crops are symmetric about that column and the U dock is symmetric about its axis, so
+    # a left-right flip maps the label (x, y, yaw) to (x, -y, -yaw) exactly.
+    labels_norm_flip = stats.normalize(labels * np.array([1.0, -1.0, -1.0]))
     model.to(dist.device).to(memory_format=torch.channels_last)
     net: nn.Module = model
     if dist.world_size > 1:
@@ -834,7 +854,10 @@ def fit(
             if len(b) < 2:  # batch norm cannot train on one image; DistributedSampler pads so all ranks agree
                 continue
             x = _batch_tensor(images, b, params, dist.device)
-            y = torch.from_numpy(labels_norm[b]).to(dist.device)
+            yb = labels_norm[b]
+            if config.hflip:
+                x, yb = mirror_batch(x, yb, labels_norm_flip[b], np.random.rand(len(b)) < 0.5)
+            y = torch.from_numpy(np.ascontiguousarray(yb)).to(dist.device)
             opt.zero_grad(set_to_none=True)
             loss = loss_fn(net(x).float(), y)
             if not torch.isfinite(loss):
@@ -1011,6 +1034,12 @@ def add_recipe_arguments(p: Any) -> None:
         "--image-size", type=int, default=224, help="network input side (width) [px] (default: %(default)s)"
     )
     p.add_argument(
+        "--hflip",
+        action="store_true",
+        help="mirror half of each training batch left-right with the label (x, -y, -yaw): exact for a "
+        "camera on the centreline and the symmetric U dock (off by default, as in the paper)",
+    )
+    p.add_argument(
         "--crop",
         choices=CROPS,
         default="center_square",
@@ -1048,6 +1077,7 @@ def recipe_from_args(args: argparse.Namespace) -> Dict[str, Any]:
         image_size=args.image_size,
         crop=args.crop,
         image_height=args.image_height,
+        hflip=args.hflip,
         pretrained=args.pretrained,
     )
 
