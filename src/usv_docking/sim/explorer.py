@@ -27,7 +27,7 @@ import numpy as np
 
 from usv_docking.geometry import Pose2D, relative_pose, wrap_angle
 
-__all__ = ["Explorer", "ExplorerConfig", "generate"]
+__all__ = ["DockingDriver", "Explorer", "ExplorerConfig", "generate"]
 
 
 class ExplorerConfig:
@@ -111,9 +111,62 @@ class Explorer:
         return v, omega
 
 
+class DockingDriver:
+    """Docks the boat the way the stack does, from a known dock pose: the views of a docking run.
+
+    The teleoperated explorer of the paper rarely goes closer than about 1.5 m, so a network
+    trained only on its views has never seen the last metre of a docking, the part the
+    servo depends on. This driver runs the stack's own :class:`DockFilter`,
+    :class:`DockingSupervisor` and :class:`CascadeController` in-process, on the true dock
+    pose moved by a small random error (``offset_sigma``: (x, y [m], yaw [rad]) per run), so
+    the runs spread around the ideal path the way a real approach does.
+    Time and poses are passed in (simulator world frame); no rospy.
+    """
+
+    def __init__(self, dock: Pose2D, seed: int = 0, offset_sigma: Tuple[float, float, float] = (0.1, 0.1, 0.06)):
+        from usv_docking.control.cascade import CascadeController
+        from usv_docking.pbvs.dock_filter import DockFilter
+        from usv_docking.pbvs.supervisor import DockingSupervisor
+
+        rng = np.random.default_rng([int(seed), 91])
+        dx, dy, dyaw = (float(rng.normal(0.0, s)) for s in offset_sigma)
+        self.dock = dock.compose(Pose2D.make(dx, dy, dyaw))  # what this run believes
+        self.filter = DockFilter()
+        self.supervisor = DockingSupervisor()
+        self.ctrl = CascadeController()
+        self.phase = self.supervisor.phase
+        self._goal: Optional[Pose2D] = None
+        self._next_estimate = 0.0
+        self._next_supervisor = 0.0
+        self._started = False
+
+    def step(self, t: float, world_T_base: Pose2D, surge: float, yaw_rate: float):
+        """The :class:`~usv_docking.control.cascade.ControlOutput` for now (50 Hz callers)."""
+        from usv_docking.control.cascade import BodyTwist, ControlInputs, Mode, StampedGoal
+        from usv_docking.pbvs.dock_filter import DockEstimate
+
+        if not self._started:
+            self.supervisor.start(t)
+            self._started = True
+        if t >= self._next_estimate:  # the estimator's 30 Hz, with the oracle's small covariance
+            self._next_estimate = t + 1.0 / 30.0
+            rel = world_T_base.inverse().compose(self.dock)
+            cov = (0.01, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0004)
+            self.filter.update(t, DockEstimate(t, rel, self.dock, cov))
+        if t >= self._next_supervisor:  # pbvs_node's 20 Hz
+            self._next_supervisor = t + 1.0 / 20.0
+            out = self.supervisor.update(t, world_T_base, self.filter.state(t))
+            self.phase, self._goal = out.phase, out.goal
+        goal = None
+        if self._goal is not None:
+            goal = StampedGoal(world_T_base.inverse().compose(self._goal), t)
+        return self.ctrl.step(ControlInputs(now=t, mode=Mode.AUTO, goal=goal, twist=BodyTwist(surge, yaw_rate, t)))
+
+
 def generate(out_dir: str, pairs: int, seed: int = 0, pairs_per_scene: int = 400, max_scene_seconds: float = 240.0,
              boat_yaml: Optional[str] = None, world_yaml: Optional[str] = None, labeler_config: Optional[Dict] = None,
-             progress: bool = True, randomize_background: bool = False) -> List[str]:
+             progress: bool = True, randomize_background: bool = False, docking_fraction: float = 0.0,
+             near_distance: float = 2.5, near_keep: float = 0.06, far_keep: float = 0.012) -> List[str]:
     """Write a simulated dataset of ``pairs`` image–label pairs into scene folders under ``out_dir``.
 
     Scene ``k`` uses simulator seed ``seed + k`` (a new dock placement, look
@@ -124,10 +177,19 @@ def generate(out_dir: str, pairs: int, seed: int = 0, pairs_per_scene: int = 400
     boat's pose and a model trained on the data has to find the dock (domain
     randomisation; without it a network memorises each scene's shoreline and
     fails on new ones). Returns the scene folders written.
+
+    ``docking_fraction`` of the scenes (drawn per scene) are docking runs instead of
+    exploration: :class:`DockingDriver` docks the boat from the random start, and a frame is
+    kept with probability ``near_keep`` within ``near_distance`` [m] of the dock and
+    ``far_keep`` beyond it, so the last metres and the views from inside the dock are
+    well covered. Such a scene ends 3 s after DOCKED, on ABORTED, or at ``pairs_per_scene``.
     """
+    if not 0.0 <= docking_fraction <= 1.0:
+        raise ValueError("docking_fraction must be in [0, 1], got %r" % (docking_fraction,))
     from usv_docking.control.cascade import CascadeController, ControlInputs, ManualCommand, Mode
     from usv_docking.dataset.labels import LabelerConfig, OdometrySample, PairLabeler
     from usv_docking.dataset.store import SceneMeta, SceneWriter, next_scene_dir
+    from usv_docking.pbvs.supervisor import ABORTED, DOCKED
     from usv_docking.sim.config import load_boat_config, load_world_config
     from usv_docking.sim.simulation import Simulation
     from usv_docking.sim.world import Scene
@@ -152,13 +214,26 @@ def generate(out_dir: str, pairs: int, seed: int = 0, pairs_per_scene: int = 400
         mount = Pose2D.make(*sim.mount.base_T_pose.inverse().to_pose2d())  # base_link in camera_pose_frame
         labeler = PairLabeler(cfg, camera_T_base=mount)
         bg_rng = np.random.default_rng([seed + k, 77])
+        mode_rng = np.random.default_rng([seed + k, 78])
+        driver = DockingDriver(scene.dock_pose, seed=seed + k) if mode_rng.uniform() < docking_fraction else None
+        docked_at = None
+        next_ctrl = 0.0
         writer = None
         odom = None
         target = min(pairs_per_scene, pairs - written)
         kept = 0
         while kept < target and sim.t < max_scene_seconds:
-            v, w = explorer.command(sim.t, sim.true_pose())
-            out = ctrl.step(ControlInputs(now=sim.t, mode=Mode.MANUAL, manual=ManualCommand(v, w, sim.t)))
+            if driver is None:
+                v, w = explorer.command(sim.t, sim.true_pose())
+                out = ctrl.step(ControlInputs(now=sim.t, mode=Mode.MANUAL, manual=ManualCommand(v, w, sim.t)))
+            elif sim.t >= next_ctrl:  # controller_node's 50 Hz
+                next_ctrl = sim.t + 0.02
+                vel = sim.true_velocity()
+                out = driver.step(sim.t, sim.true_pose(), vel[0], vel[2])
+                if driver.phase == DOCKED and docked_at is None:
+                    docked_at = sim.t
+                if driver.phase == ABORTED or (docked_at is not None and sim.t - docked_at > 3.0):
+                    break
             sim.step(out.pwm_left, out.pwm_right, dt)
             if sim.odometry_due():
                 s = sim.sample_odometry()
@@ -179,6 +254,12 @@ def generate(out_dir: str, pairs: int, seed: int = 0, pairs_per_scene: int = 400
                 scenes.append(path)
             if writer is None or not sim.image_due() or odom is None:
                 continue
+            if driver is not None:
+                rel = sim.dock_relative_pose()
+                p_keep = near_keep if math.hypot(rel.x, rel.y) < near_distance else far_keep
+                if bg_rng.uniform() >= p_keep:
+                    sim.take_image_slot()
+                    continue
             if randomize_background and sim.renderer is not None:
                 sim.renderer.background_yaw_offset = float(bg_rng.uniform(0.0, 2.0 * math.pi))
             stamp, img = sim.render_image()
@@ -216,9 +297,14 @@ def main(argv=None) -> int:
     p.add_argument("--randomize-background", action="store_true",
                    help="rotate every frame's sky and shoreline by a random azimuth (training data: the model "
                         "must find the dock, not memorise the shore)")
+    p.add_argument("--docking-fraction", type=float, default=0.0,
+                   help="fraction of scenes that are docking runs (the stack docks the boat from a known dock "
+                        "pose; frames within 2.5 m kept 8x as often): views of the last metres and from "
+                        "inside the dock, which exploration rarely reaches [default: 0]")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     scenes = generate(a.out, a.pairs, a.seed, a.pairs_per_scene, boat_yaml=a.boat_config, world_yaml=a.world_config,
-                      progress=not a.quiet, randomize_background=a.randomize_background)
+                      progress=not a.quiet, randomize_background=a.randomize_background,
+                      docking_fraction=a.docking_fraction)
     print("sim_dataset: %d scenes in %s" % (len(scenes), a.out))
     return 0
