@@ -78,3 +78,21 @@ def test_randomized_background_keeps_labels_and_records_it(tmp_path):
     assert not ds.issues and len([r for _s, r in ds.records()]) == 8
     with open(os.path.join(scenes[0], "meta.yaml")) as f:
         assert yaml.safe_load(f)["extra"]["randomize_background"] is True
+
+
+def test_docking_runs_reach_inside_the_dock(tmp_path):
+    from usv_docking.dataset.store import load_dataset
+
+    # seed 321, scene 0: from 7.9 m to docked (distance ~0.1 m), the scene ends 3 s after DOCKED
+    scenes = generate(str(tmp_path), pairs=60, seed=321, pairs_per_scene=60, progress=False, docking_fraction=1.0)
+    assert len(scenes) >= 2  # the first scene ended at DOCKED + 3 s, before 60 pairs
+    ds = load_dataset(str(tmp_path))
+    assert not ds.issues
+    first = [r for s, r in ds.records() if s.path == scenes[0]]
+    dist = [math.hypot(float(r.extras["true_x"]), float(r.extras["true_y"])) for r in first]
+    assert 15 <= len(first) < 60 and dist[0] > 3.0 and min(dist) < 0.4
+    assert sum(d < 2.5 for d in dist) > len(dist) / 2  # near frames kept far more often
+    for r in first:
+        assert math.hypot(r.label_x - float(r.extras["true_x"]), r.label_y - float(r.extras["true_y"])) < 0.15
+    with pytest.raises(ValueError, match="docking_fraction"):
+        generate(str(tmp_path / "bad"), pairs=1, docking_fraction=1.5, progress=False)
