@@ -33,6 +33,19 @@ run ``--runs`` times (default 3); the JSON reports the median over runs and
 every run. ndpe_node runs as sim.launch starts it (``~threads`` 0 = torch's
 default, MC samples from the checkpoint). Writes ``bench/results/ndpe_node.json``
 (or ``--output``); prints one summary line last. ``make bench-ndpe`` runs it.
+
+The JSON's ``backbones`` section (the issue's schema; ``models`` keeps every
+number above) has per model ``hz`` (median ``estimate_hz``),
+``latency_ms_p50`` / ``latency_ms_p99`` (median wall-clock latencies),
+``peak_rss_mb`` (``hwm_mb``), ``arch``, ``weights``, ``input`` and the
+accuracy on the held-out set named under the top-level ``heldout``
+(``--heldout``, default: those of data/sim_heldout, data/sim_heldout_new,
+data/sim_heldout_dock that exist): ``pos_rmse_m``, ``yaw_rmse_deg``,
+``pos_median_m``, ``yaw_median_deg`` and ``bands`` "0-5m" / "5-10m". Accuracy
+is measured, after the timing runs and in a child process, with
+:func:`usv_docking.ndpe.evaluate.evaluate` (what ``ndpe_eval`` runs) only for
+checkpoints with trained weights (models/ndpe.pt); random-init models, or no
+held-out folder, or ``--no-accuracy``, give nulls and an ``accuracy`` reason.
 """
 
 from __future__ import annotations
@@ -59,6 +72,12 @@ DEFAULT_OUTPUT = os.path.join(_ROOT, "bench", "results", "ndpe_node.json")
 SHIPPED = os.path.join(_ROOT, "models", "ndpe.pt")
 DEFAULT_BACKBONES = "vgg19,resnet_lite,mobilenet_lite"
 NODE = "/estimator"
+#: Held-out dataset folders (relative to the repo root) evaluated by default, those that exist.
+DEFAULT_HELDOUT = ("data/sim_heldout", "data/sim_heldout_new", "data/sim_heldout_dock")
+#: The distance bands of ``backbones[*].bands`` (names as usv_docking.ndpe.evaluate.summarize gives them).
+BANDS = ("0-5m", "5-10m")
+ACCURACY_KEYS = ("pos_rmse_m", "yaw_rmse_deg", "pos_median_m", "yaw_median_deg")
+RANDOM_INIT_REASON = "not measured: random-init weights (no trained checkpoint of this backbone)"
 
 
 def _percentile(v: List[float], q: float) -> float:
@@ -86,7 +105,8 @@ def make_checkpoint(name: str, path: str, size: int, mc_samples: int) -> Dict[st
     ck = make_checkpoint(model, name, {}, LabelStats((3.3, 0.0, 0.0), (2.0, 1.0, 0.5)), PreprocessParams(size=size),
                          {"note": "random init, bench/bench_ndpe_node.py"}, uncertainty={"samples": mc_samples})
     save_checkpoint(ck, path)
-    return {"model_id": ck["model_id"], "params_m": round(count_parameters(model) / 1e6, 3)}
+    return {"model_id": ck["model_id"], "params_m": round(count_parameters(model) / 1e6, 3),
+            "preprocess": dict(ck["preprocess"])}
 
 
 def describe_checkpoint(path: str) -> Dict[str, Any]:
@@ -94,7 +114,29 @@ def describe_checkpoint(path: str) -> Dict[str, Any]:
 
     ck = load_checkpoint(path)
     return {"model_id": ck["model_id"], "arch": ck["arch"]["name"], "size": ck["preprocess"]["size"],
-            "mc_samples": int((ck.get("uncertainty") or {}).get("samples", 16))}
+            "mc_samples": int((ck.get("uncertainty") or {}).get("samples", 16)),
+            "preprocess": dict(ck["preprocess"])}
+
+
+def evaluate_accuracy(path: str, dirs: List[str], precision: str) -> Dict[str, Any]:
+    """The held-out accuracy of checkpoint ``path``, with the project's evaluation (``ndpe_eval``'s steps).
+
+    :func:`~usv_docking.ndpe.train.records_from_dataset_dirs`, then
+    :meth:`~usv_docking.ndpe.infer.Estimator.load` (MC samples from the checkpoint,
+    as ndpe_node loads it), then :func:`~usv_docking.ndpe.evaluate.evaluate`
+    (no files written). Returns the summary's ``overall`` and ``bands`` and its provenance.
+    """
+    from usv_docking.ndpe.evaluate import evaluate
+    from usv_docking.ndpe.infer import Estimator
+    from usv_docking.ndpe.train import records_from_dataset_dirs
+
+    records, issues = records_from_dataset_dirs(dirs)
+    est = Estimator.load(path, device="cpu", precision=precision)
+    s = evaluate(est, records, out_dir=None, data=dirs, cache_dir=None, progress=False)
+    out = {k: s[k] for k in ("overall", "bands", "n", "model_id", "arch", "precision", "mc_samples",
+                             "dataset_fingerprint", "same_data_as_training")}
+    out["dataset_issues"] = len(issues)
+    return out
 
 
 def _child(argv: List[str], env: Optional[Dict[str, str]] = None, timeout: float = 900.0) -> Dict[str, Any]:
@@ -291,6 +333,154 @@ def summarise(runs: List[Dict[str, Any]]) -> Dict[str, Any]:
     return out
 
 
+
+# ----------------------------------------------------------------------------
+# The ``backbones`` section (pure: the measured dicts in, JSON-ready dicts out)
+
+
+def _num(v: Any) -> Optional[float]:
+    """A finite number as float, else None (JSON null instead of NaN)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v or v in (float("inf"), float("-inf")):
+        return None
+    return float(v)
+
+
+def input_description(preprocess: Optional[Dict[str, Any]]) -> Optional[str]:
+    """``"<width>x<height> <crop>"`` of a checkpoint's preprocess dict (``height`` 0 or absent: square)."""
+    if not preprocess or "size" not in preprocess:
+        return None
+    size = int(preprocess["size"])
+    height = int(preprocess.get("height") or 0) or size
+    return "%dx%d %s" % (size, height, preprocess.get("crop", "center_square"))
+
+
+def _band(b: Optional[Dict[str, Any]]) -> Optional[Dict[str, Any]]:
+    if b is None:
+        return None
+    out: Dict[str, Any] = {"n": int(b.get("n", 0))}
+    for k in ("pos_rmse_m", "pos_median_m", "yaw_rmse_deg", "yaw_median_deg"):
+        out[k] = _num(b.get(k))
+    return out
+
+
+def _ms(seconds: Any) -> Optional[float]:
+    v = _num(seconds)
+    return None if v is None else 1e3 * v
+
+
+def backbone_entry(summary: Dict[str, Any], info: Dict[str, Any], accuracy: Any,
+                   preprocess: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
+    """One ``backbones`` entry.
+
+    :param summary: the model's medians over runs (:func:`summarise`: ``estimate_hz``, ``wall_latency_p50_ms``, ...).
+    :param info: the model's description (``arch``, ``weights``, ``size``, ``model_id``, ...).
+    :param accuracy: :func:`evaluate_accuracy`'s dict, or a string saying why accuracy was not measured.
+    :param preprocess: the checkpoint's preprocess dict (``input``); None: square ``info["size"]`` center crop.
+    """
+    if preprocess is None and info.get("size") is not None:
+        preprocess = {"size": info["size"], "crop": "center_square"}
+    e: Dict[str, Any] = {
+        "hz": _num(summary.get("estimate_hz")),
+        # The node's own latency field (its clock at publish minus the image stamp): simulated
+        # time, equal to wall time at the real-time factor 1 the bench runs at. The wall-clock
+        # pair (camera_info arrival here -> estimate arrival here) is kept in ``models``, but
+        # it reads low when this process is late to hear the camera_info.
+        "latency_ms_p50": _ms(summary.get("latency_p50_s")),
+        "latency_ms_p99": _ms(summary.get("latency_p99_s")),
+        "latency_clock": "node latency field, simulated time at realtime factor ~1",
+        "peak_rss_mb": _num(summary.get("hwm_mb")),
+        "arch": info.get("arch"),
+        "weights": info.get("weights"),
+        "model_id": info.get("model_id"),
+        "input": input_description(preprocess),
+    }
+    if isinstance(accuracy, dict):
+        overall = accuracy.get("overall") or {}
+        for k in ACCURACY_KEYS:
+            e[k] = _num(overall.get(k))
+        e["bands"] = {b: _band((accuracy.get("bands") or {}).get(b)) for b in BANDS}
+        e["accuracy"] = "measured: usv_docking.ndpe.evaluate.evaluate on heldout (%d pairs), precision %s, %s MC samples" % (
+            int(accuracy.get("n", 0)), accuracy.get("precision"), accuracy.get("mc_samples"))
+        e["accuracy_n"] = int(accuracy.get("n", 0))
+        if accuracy.get("same_data_as_training"):
+            e["accuracy_warning"] = "the held-out set is this model's training data"
+    else:
+        for k in ACCURACY_KEYS:
+            e[k] = None
+        e["bands"] = None
+        e["accuracy"] = str(accuracy)
+    return e
+
+
+def backbones_section(results: Dict[str, Dict[str, Any]], accuracy: Dict[str, Any],
+                      preprocess: Optional[Dict[str, Dict[str, Any]]] = None) -> Dict[str, Dict[str, Any]]:
+    """``backbones``: :func:`backbone_entry` per key of ``results`` (the ``models`` section: medians + ``model``).
+
+    ``accuracy[label]``: :func:`evaluate_accuracy`'s dict or a reason string (absent: random init's reason).
+    """
+    preprocess = preprocess or {}
+    return {label: backbone_entry(r, r.get("model") or {}, accuracy.get(label, RANDOM_INIT_REASON),
+                                  preprocess.get(label))
+            for label, r in results.items()}
+
+
+def heldout_section(dirs: List[str], accuracy: Dict[str, Any], reason: Optional[str] = None) -> Dict[str, Any]:
+    """Top-level ``heldout``: the folders (relative to the repo root where inside it) and the pairs evaluated."""
+    measured = [a for a in accuracy.values() if isinstance(a, dict)]
+    out: Dict[str, Any] = {"dirs": [_rel(d) for d in dirs], "n": int(measured[0]["n"]) if measured else None}
+    if measured:
+        out["dataset_fingerprint"] = measured[0].get("dataset_fingerprint")
+        out["dataset_issues"] = measured[0].get("dataset_issues")
+    if reason:
+        out["reason"] = reason
+    return out
+
+
+def _rel(path: str) -> str:
+    a = os.path.abspath(path)
+    r = os.path.relpath(a, _ROOT)
+    return a if r == os.pardir or r.startswith(os.pardir + os.sep) else r
+
+
+def default_heldout() -> List[str]:
+    """Those of :data:`DEFAULT_HELDOUT` that exist, as absolute paths."""
+    return [os.path.join(_ROOT, d) for d in DEFAULT_HELDOUT if os.path.isdir(os.path.join(_ROOT, d))]
+
+
+def measure_accuracy(models: List[Tuple[str, str, Dict[str, Any]]], dirs: List[str], enabled: bool,
+                     precision: str, timeout: float,
+                     looked: Optional[List[str]] = None) -> Tuple[Dict[str, Any], Optional[str]]:
+    """Per model label: :func:`evaluate_accuracy` (a child process) for trained checkpoints, else a reason.
+
+    Never raises for a missing set or a failed evaluation: the reason goes into the JSON instead.
+    Returns ``(accuracy by label, reason for the heldout section or None)``.
+    """
+    acc: Dict[str, Any] = {}
+    reason: Optional[str] = None
+    if not enabled:
+        reason = "not measured: --no-accuracy"
+    elif not dirs:
+        reason = "not measured: no held-out folder found (looked for %s)" % ", ".join(looked or DEFAULT_HELDOUT)
+    for label, path, info in models:
+        if info.get("weights") == "random init":
+            acc[label] = RANDOM_INIT_REASON
+        elif reason:
+            acc[label] = reason
+        else:
+            print("bench_ndpe_node: %s accuracy on %s ..." % (label, ", ".join(_rel(d) for d in dirs)),
+                  file=sys.stderr, flush=True)
+            try:
+                acc[label] = _child(["--accuracy", path, precision] + list(dirs), timeout=timeout)
+                o = acc[label]["overall"]
+                print("  %d pairs: pos RMSE %.3f m, yaw RMSE %.2f deg" % (acc[label]["n"], o["pos_rmse_m"],
+                                                                         o["yaw_rmse_deg"]), file=sys.stderr, flush=True)
+            except (RuntimeError, subprocess.TimeoutExpired, ValueError) as e:
+                msg = str(e).strip().splitlines()
+                acc[label] = "not measured: evaluation failed (%s)" % (msg[-1] if msg else type(e).__name__)
+                print("  %s" % acc[label], file=sys.stderr, flush=True)
+    return acc, reason
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--backbones", default=DEFAULT_BACKBONES, help="random-init backbones [%(default)s]")
@@ -303,9 +493,19 @@ def main() -> int:
     p.add_argument("--start-timeout", type=float, default=180.0, help="launch to first estimate [%(default)s s]")
     p.add_argument("--seed", type=int, default=1, help="simulator seed of run 1 (run k: seed + k - 1) [%(default)s]")
     p.add_argument("--output", "-o", default=DEFAULT_OUTPUT, help="JSON result [bench/results/ndpe_node.json]")
-    if len(sys.argv) > 1 and sys.argv[1] in ("--measure", "--make-checkpoint", "--describe"):
+    p.add_argument("--heldout", nargs="+", metavar="DIR",
+                   help="held-out dataset folders for the accuracy of trained checkpoints "
+                        "[those of %s that exist]" % ", ".join(DEFAULT_HELDOUT))
+    p.add_argument("--no-accuracy", action="store_true", help="do not evaluate accuracy on the held-out set")
+    p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"],
+                   help="inference precision of the accuracy evaluation [%(default)s: as ndpe_node loads a model]")
+    p.add_argument("--accuracy-timeout", type=float, default=3600.0,
+                   help="limit of one accuracy evaluation [%(default)s s]")
+    if len(sys.argv) > 1 and sys.argv[1] in ("--measure", "--make-checkpoint", "--describe", "--accuracy"):
         mode = sys.argv[1]
-        if mode == "--make-checkpoint":
+        if mode == "--accuracy":
+            print(json.dumps(evaluate_accuracy(sys.argv[2], sys.argv[4:], sys.argv[3])))
+        elif mode == "--make-checkpoint":
             name, path, size, mc = sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5])
             print(json.dumps(make_checkpoint(name, path, size, mc)))
         elif mode == "--describe":
@@ -317,6 +517,20 @@ def main() -> int:
     args = p.parse_args()
     if args.seconds <= 0 or args.runs < 1 or args.warmup < 0:
         p.error("--seconds and --runs must be positive, --warmup >= 0")
+    if args.heldout:
+        heldout = [os.path.abspath(d) for d in args.heldout]
+        missing = [d for d in heldout if not os.path.isdir(d)]
+        if missing:
+            print("bench_ndpe_node: held-out folder(s) not found, left out: %s" % ", ".join(missing),
+                  file=sys.stderr, flush=True)
+        heldout = [d for d in heldout if os.path.isdir(d)]
+        looked = [_rel(d) for d in args.heldout]
+    else:
+        heldout = default_heldout()
+        looked = list(DEFAULT_HELDOUT)
+    preprocess: Dict[str, Dict[str, Any]] = {}
+    accuracy: Dict[str, Any] = {}
+    heldout_reason: Optional[str] = None
     tmp = tempfile.mkdtemp(prefix="bench_ndpe_node_")
     results: Dict[str, Any] = {}
     wall0 = time.monotonic()
@@ -325,10 +539,12 @@ def main() -> int:
         for name in [b.strip() for b in args.backbones.split(",") if b.strip()]:
             path = os.path.join(tmp, name + ".pt")
             info = _child(["--make-checkpoint", name, path, str(args.size), str(args.mc_samples)])
+            preprocess[name] = info.pop("preprocess", None)
             info.update(arch=name, size=args.size, mc_samples=args.mc_samples, weights="random init")
             models.append((name, path, info))
         if os.path.exists(SHIPPED) and not args.no_shipped:
             info = _child(["--describe", SHIPPED])
+            preprocess["shipped"] = info.pop("preprocess", None)
             info.update(weights="models/ndpe.pt")
             models.append(("shipped", SHIPPED, info))
         for label, path, info in models:
@@ -346,6 +562,9 @@ def main() -> int:
             if path.startswith(tmp):
                 os.unlink(path)  # a vgg19 checkpoint is 0.5 GB
             results[label] = dict(summarise(runs), model=info, runs=runs)
+        # After every timing run, in its own process: the evaluation does not share the CPU with them.
+        accuracy, heldout_reason = measure_accuracy(models, heldout, not args.no_accuracy, args.precision,
+                                                    args.accuracy_timeout, looked)
     finally:
         for f in os.listdir(tmp):
             os.unlink(os.path.join(tmp, f))
@@ -364,14 +583,21 @@ def main() -> int:
         "wall_s": round(time.monotonic() - wall0, 1),
         "unix_time": time.time(),
         "models": results,
+        "backbones": backbones_section(results, accuracy, preprocess),
+        "heldout": heldout_section(heldout, accuracy, heldout_reason),
     }
     os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)
     with open(args.output, "w") as f:
         json.dump(doc, f, indent=2, sort_keys=True)
         f.write("\n")
-    parts = ["%s %.1f Hz (latency p50 %.3f s p99 %.3f s, dropped %.0f%%, %.0f MB)"
-             % (label, r["estimate_hz"], r["latency_p50_s"], r["latency_p99_s"], 100.0 * r["dropped_fraction"],
-                r["rss_mb"]) for label, r in results.items()]
+    parts = []
+    for label, r in results.items():
+        a = accuracy.get(label)
+        acc = (", pos RMSE %.3f m, yaw RMSE %.2f deg on %d held-out"
+               % (a["overall"]["pos_rmse_m"], a["overall"]["yaw_rmse_deg"], a["n"])) if isinstance(a, dict) else ""
+        parts.append("%s %.1f Hz (latency p50 %.3f s p99 %.3f s, dropped %.0f%%, %.0f MB%s)"
+                     % (label, r["estimate_hz"], r["latency_p50_s"], r["latency_p99_s"],
+                        100.0 * r["dropped_fraction"], r["rss_mb"], acc))
     print("bench-ndpe [%d runs x %.0f s, sim 30 Hz]: %s -> %s"
           % (args.runs, args.seconds, "; ".join(parts), os.path.relpath(args.output, _ROOT)))
     return 0
