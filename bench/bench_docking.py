@@ -101,6 +101,16 @@ def plot(results, path):
     fig.savefig(path, dpi=80)
 
 
+def _model_info(path):
+    """Which checkpoint the ndpe method ran (path and model id), for the record."""
+    try:
+        from usv_docking.ndpe.checkpoint import load_checkpoint
+
+        return {"path": os.path.relpath(os.path.abspath(path), ROOT), "model_id": load_checkpoint(path)["model_id"]}
+    except Exception as e:  # the trials already ran; never lose them over the label
+        return {"path": path, "error": str(e)}
+
+
 def main(argv=None):
     import multiprocessing
 
@@ -115,6 +125,8 @@ def main(argv=None):
     p.add_argument("--realtime-factor", type=float, default=float(os.environ.get("BENCH_RTF", "3")))
     p.add_argument("--out", default=os.environ.get("BENCH_OUT", "docking"),
                    help="result name under bench/results/: NAME.json and NAME_trajectories.png [docking]")
+    p.add_argument("--model", default=os.environ.get("BENCH_MODEL"),
+                   help="NDPE checkpoint for the ndpe method [models/ndpe.pt]")
     a = p.parse_args(argv)
     starts = trial_starts(a.trials)
     results = {}
@@ -127,7 +139,8 @@ def main(argv=None):
             # A fresh process per trial: rospy talks to one master per process.
             with ctx.Pool(1, maxtasksperchild=1) as pool:
                 r = pool.apply(run_trial, (s["seed"], s["start"]), dict(
-                    estimator=method, timeout=120.0, realtime_factor=rtf, extra_args=["wind_speed:=%.3f" % s["wind"]]))
+                    estimator=method, timeout=120.0, realtime_factor=rtf, extra_args=["wind_speed:=%.3f" % s["wind"]] + (
+                        ["model:=" + os.path.abspath(a.model)] if (a.model and method == "ndpe") else [])))
             r.update(wind=s["wind"], start_distance=s["distance"], start_bearing_deg=s["bearing_deg"],
                      start_heading_error_deg=s["heading_error_deg"])
             per.append(r)
@@ -144,6 +157,7 @@ def main(argv=None):
                                                                   for t in results[m]["per_trial"]])
                        for m in results},
            "trials": a.trials, "starts": starts, "wall_s": time.monotonic() - t0,
+           "ndpe_model": _model_info(a.model or os.path.join(ROOT, "models", "ndpe.pt")) if "ndpe" in results else None,
            "success_rule": "footprint inside 1.5x1.5 m area, heading error <= 20 deg, <= 120 s, no contact > 0.5 m/s"}
     with open(os.path.join(ROOT, "bench", "results", a.out + ".json"), "w") as f:
         json.dump(out, f, indent=1)
