@@ -54,6 +54,12 @@ filter:
   recover_chi2: 6.25             # [-] 90 %, 3 dof
   recover_spread_position: 0.3   # [m]
   recover_spread_yaw: 0.15       # [rad] 8.6 deg
+  # Only sure estimates count towards recovery: vague ones agree with each other
+  # under their own covariance wherever they land, and a network that is
+  # consistently wrong while the dock sits at the edge of its view would move
+  # the belief (seen with the NDPE turning at the pre-dock point).
+  recover_max_sigma_position: 0.35  # [m] on x or y (covariance floor included)
+  recover_max_sigma_yaw: 0.12       # [rad] 6.9 deg
 
 supervisor:
   # Pre-dock point P on the dock axis, this far outside the opening (x = -0.75

@@ -175,6 +175,23 @@ def test_recovery_after_a_persistent_consistent_shift():
     assert not s.holding
 
 
+def test_vague_consistent_estimates_never_reinitialise():
+    # A network consistently 2 m / 30 deg wrong while the dock is at the edge of its view, and
+    # unsure of it (sigma 0.6 m, 17 deg: inside the uncertainty gate, over the recovery bound):
+    # the estimates agree with each other under their own covariance, but must not move the belief.
+    cfg = FilterConfig()
+    f, rng, t = initialised_filter(cfg)
+    before = f.belief
+    vague = (0.6 ** 2, 0.0, 0.0, 0.0, 0.6 ** 2, 0.0, 0.0, 0.0, math.radians(17.0) ** 2)
+    for _ in range(60):
+        u = f.update(t, estimate(t, rng, offset=(2.0, -0.5, math.radians(30.0)), cov=vague))
+        assert not u.accepted and u.outcome != "reinitialised", u
+        t += DT
+    s = f.state(t)
+    assert s.reinitialisations == 0 and s.belief == before
+    assert cfg.recover_max_sigma_position < 0.6 < cfg.max_sigma_position
+
+
 def test_scattered_outliers_never_reinitialise_a_right_belief():
     f, rng, t = initialised_filter()
     before = f.belief

@@ -237,6 +237,10 @@ class FilterConfig:
                                             lo_open=True)
     recover_spread_yaw: float = config_param(0.15, "rad", "yaw agreement for recovery (8.6 deg)", 0.0, math.pi,
                                        lo_open=True)
+    recover_max_sigma_position: float = config_param(
+        0.35, "m", "only estimates this sure of x and y count towards recovery", 0.0, 100.0, lo_open=True)
+    recover_max_sigma_yaw: float = config_param(
+        0.12, "rad", "only estimates this sure of yaw count towards recovery (6.9 deg)", 0.0, math.pi, lo_open=True)
 
     def __post_init__(self) -> None:
         if self.default_sigma_position > self.max_sigma_position or self.default_sigma_yaw > self.max_sigma_yaw:
@@ -552,6 +556,13 @@ class DockFilter:
 
     def _reject_vs_belief(self, t: float, meas: _Meas, reason: str, detail: str, d2: float) -> FilterUpdate:
         result = self._reject(t, reason, detail, d2)
+        c = self.config
+        sx, sy, syaw = (math.sqrt(max(0.0, meas.R[i, i])) for i in range(3))
+        if max(sx, sy) > c.recover_max_sigma_position or syaw > c.recover_max_sigma_yaw:
+            # Vague estimates "agree" under their own covariance wherever they land: a network
+            # that is consistently wrong and unsure (the dock at the edge of the view while the
+            # boat turns) must not move the belief. Only sure, agreeing estimates re-initialise.
+            return result
         self._recover_buf.append(meas)
         if len(self._recover_buf) == self._recover_buf.maxlen:
             members = [m for m in self._recover_buf if meas.stamp - m.stamp <= self.config.recover_window]
