@@ -108,6 +108,26 @@ def test_horizon_band_run_trains_caches_and_rolls_out(data_dir, tmp_path):
         fit(np.zeros((4, 32, 32), np.uint8), np.zeros((4, 3)), [0, 1], [2, 3], TrainConfig(crop="horizon_band", image_size=32, image_height=16))
 
 
+def test_recalibrate_rewrites_the_scale_on_the_runs_own_validation_split(data_dir, tmp_path, capsys):
+    out, cache = str(tmp_path / "run"), str(tmp_path / "cache")
+    args = [data_dir, "--out", out, "--epochs", "2", "--lr", "0.01", "--batch-size", "8", "--cache-dir", cache]
+    assert tr.main(args + ["--quiet", "--device", "cpu"] + TINY) == 0
+    best = os.path.join(out, "best.pt")
+    ck = load_checkpoint(best)
+    ck["uncertainty"]["cov_scale"] = 123.0  # as if calibrated by another rule
+    from usv_docking.ndpe.checkpoint import save_checkpoint
+
+    save_checkpoint(ck, best)
+    assert tr.main(["--recalibrate", best, "--cache-dir", cache, "--quiet"]) == 0
+    assert "cov_scale 123 ->" in capsys.readouterr().out
+    again = load_checkpoint(best)
+    assert again["uncertainty"]["calibration"] == "median" and again["uncertainty"]["cov_scale"] != 123.0
+    assert again["metrics"]["calibration_n"] == again["dataset"]["n_val"] > 0
+    assert again["model_id"] == ck["model_id"]
+    with pytest.raises(SystemExit):
+        tr.main(["--quiet"])  # neither DATA nor --recalibrate
+
+
 def test_hflip_mirrors_image_and_label_together():
     from usv_docking.ndpe.train import mirror_batch
 

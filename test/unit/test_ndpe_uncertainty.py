@@ -47,6 +47,15 @@ def test_calibration_scale_matches_the_errors():
     cov = np.tile(np.diag([0.01, 0.01, 0.001]), (4000, 1, 1))
     errors = rs.normal(size=(4000, 3)) * np.sqrt([0.04, 0.04, 0.004])  # truly 4x the claimed variance
     assert calibrate_cov_scale(errors, cov) == pytest.approx(4.0, rel=0.1)
+    assert calibrate_cov_scale(errors, cov, method="mean") == pytest.approx(4.0, rel=0.1)
+    # 5 % gross errors (the dock out of view): the median scale still describes the typical
+    # error, the mean is dragged up by the tail
+    bad = errors.copy()
+    bad[:200] *= 30.0
+    assert calibrate_cov_scale(bad, cov) == pytest.approx(4.0, rel=0.15)
+    assert calibrate_cov_scale(bad, cov, method="mean") > 40.0
+    with pytest.raises(ValueError):
+        calibrate_cov_scale(errors, cov, method="max")
 
 
 def test_estimator_covariance_is_positive_definite_and_in_label_units():

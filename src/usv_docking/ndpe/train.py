@@ -679,6 +679,42 @@ def _calibrate(
     return {"cov_scale": calibrate_cov_scale(err, cov), "calibration_n": int(len(idx))}
 
 
+def recalibrate(path: str, cache_dir: Optional[str] = None, progress: bool = True) -> Dict[str, Any]:
+    """Recompute a checkpoint's covariance scale on its own validation split and rewrite it.
+
+    The split is rebuilt from the checkpoint's ``train_config`` (data, seed, fraction,
+    grouping), so the images are the ones the run validated on, never its training images.
+    :raises NdpeError: a missing / corrupt checkpoint, or its data no longer matching it.
+    """
+    from usv_docking.ndpe.infer import resolve_device
+
+    ck = load_checkpoint(path)
+    tc = dict(ck.get("train_config") or {})
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    config = TrainConfig(**{k: v for k, v in tc.items() if k in known})
+    config.cache_dir = cache_dir or config.cache_dir
+    config.progress = progress
+    model, stats, params = model_from_checkpoint(ck, path)
+    config.image_size, config.crop, config.image_height = params.size, params.crop, params.height
+    dist = DistInfo(0, 1, 0, resolve_device("cpu"), False)
+    records, images, info = prepare_data(config, dist)
+    fp_then = (ck.get("dataset") or {}).get("fingerprint")
+    if fp_then and info["fingerprint"] != fp_then:
+        raise NdpeError("%s: trained on dataset %s..., its data folders now hold %s...: cannot rebuild the split"
+                        % (path, fp_then[:12], info["fingerprint"][:12]))
+    labels = np.array([r.label for r in records], dtype=np.float64)
+    _, val_idx = split_indices(len(records), config.val_fraction, config.seed, split_groups(records, config))
+    unc = dict(ck.get("uncertainty") or {})
+    samples = int(unc.get("samples", config.mc_samples) or 0)
+    cal = _calibrate(model, images, labels, val_idx, stats, params, samples, dist.device)
+    old = float(unc.get("cov_scale", 1.0))
+    unc.update(cov_scale=cal["cov_scale"], calibration="median")
+    ck["uncertainty"] = unc
+    ck.setdefault("metrics", {}).update(cal)
+    save_checkpoint(ck, path)
+    return dict(cal, old_cov_scale=old, model_id=ck["model_id"])
+
+
 def fit(
     images: np.ndarray,
     labels: np.ndarray,
@@ -911,6 +947,7 @@ def fit(
     if dist.is_main:
         cal = _calibrate(model, images, labels, val_idx, stats, params, config.mc_samples, dist.device)
         unc["cov_scale"] = cal["cov_scale"]
+        unc["calibration"] = "median"
         final_metrics.update(cal)
     final = checkpoint(final_metrics, model, None, unc)
     if writes:
@@ -1090,7 +1127,7 @@ def build_parser() -> argparse.ArgumentParser:
         "Multi-GPU / multi-node: torchrun --nproc_per_node N $(which ndpe_train) ...",
     )
     p.add_argument(
-        "data", nargs="+", help="dataset folders (of scene folders) or scene folders; add the augmented ones too"
+        "data", nargs="*", help="dataset folders (of scene folders) or scene folders; add the augmented ones too"
     )
     p.add_argument("--out", default="runs/ndpe", help="output folder (default: %(default)s)")
     add_recipe_arguments(p)
@@ -1103,6 +1140,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="validate on whole scenes never trained on (generalisation; picks the best epoch on it)",
     )
     p.add_argument("--resume", metavar="LAST_PT", help="continue the run saved in this last.pt")
+    p.add_argument(
+        "--recalibrate",
+        metavar="CKPT",
+        help="only recompute CKPT's MC-dropout covariance scale (median rule) on its own validation split, "
+        "rebuilt from its train_config, and rewrite it in place (no DATA needed)",
+    )
     p.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N (default: %(default)s)")
     p.add_argument(
         "--cache-dir", help="preprocessed-image cache (default: $USV_DOCKING_CACHE or ~/.cache/usv_docking/ndpe)"
@@ -1137,8 +1180,20 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """``ndpe_train``: exit 0 on success, 2 on a configuration / data / checkpoint error."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if args.recalibrate:
+        try:
+            cal = recalibrate(args.recalibrate, cache_dir=args.cache_dir, progress=not args.quiet)
+        except NdpeError as e:
+            print("ndpe_train: error: %s" % e, file=sys.stderr)
+            return 2
+        print("ndpe_train: %s cov_scale %.4g -> %.4g on %d validation images -> %s" % (
+            cal["model_id"], cal["old_cov_scale"], cal["cov_scale"], cal["calibration_n"], args.recalibrate))
+        return 0
+    if not args.data:
+        parser.error("the following arguments are required: data")
     try:
         result = train(config_from_args(args))
     except NdpeError as e:

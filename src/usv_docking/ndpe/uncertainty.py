@@ -84,12 +84,26 @@ def mahalanobis_sq(errors: np.ndarray, cov: np.ndarray) -> np.ndarray:
     return np.einsum("ni,ni->n", e, sol)
 
 
-def calibrate_cov_scale(errors: np.ndarray, cov: np.ndarray, lo: float = 1e-2, hi: float = 1e4) -> float:
-    """Scale ``s`` so that ``s * cov`` explains ``errors`` on average: mean(d^2) / k, clipped to [lo, hi].
+#: Median of the chi-square distribution with k degrees of freedom (k = 1..3).
+CHI2_MEDIAN = {1: 0.4549, 2: 1.3863, 3: 2.3660}
+
+
+def calibrate_cov_scale(errors: np.ndarray, cov: np.ndarray, lo: float = 1e-2, hi: float = 1e4,
+                        method: str = "median") -> float:
+    """Scale ``s`` so that ``s * cov`` explains ``errors``, clipped to [lo, hi].
+
+    ``method="median"`` (the default): the median squared Mahalanobis distance becomes the
+    chi-square median, so the covariance describes the typical error and the gross errors
+    stand out as outliers for the servo's chi-square and jump gates. ``"mean"``: mean(d^2) / k,
+    which the tails dominate: with a network that is badly wrong on a few per cent of views
+    (the dock out of sight) it inflated every sigma to 3 m and the uncertainty gate rejected
+    every estimate.
 
     :param errors: (N, k) estimate minus truth in label units (yaw wrapped).
     :param cov: (N, k, k) uncalibrated covariances (the variance floor included).
     """
+    if method not in ("median", "mean"):
+        raise ValueError("calibration method must be 'median' or 'mean', got %r" % (method,))
     e = np.asarray(errors, dtype=np.float64)
     if e.ndim != 2 or e.shape[0] == 0:
         return 1.0
@@ -97,4 +111,7 @@ def calibrate_cov_scale(errors: np.ndarray, cov: np.ndarray, lo: float = 1e-2, h
     d2 = d2[np.isfinite(d2)]
     if d2.size == 0:
         return 1.0
-    return float(np.clip(d2.mean() / e.shape[1], lo, hi))
+    k = e.shape[1]
+    if method == "median" and k in CHI2_MEDIAN:
+        return float(np.clip(np.median(d2) / CHI2_MEDIAN[k], lo, hi))
+    return float(np.clip(d2.mean() / k, lo, hi))
