@@ -116,3 +116,20 @@ def test_square_params_serialise_as_before_the_height_field():
         with pytest.raises(PreprocessError):
             PreprocessParams(**bad)
     assert PreprocessParams(size=64, height=64).shape == (64, 64)
+
+
+def test_band_center_moves_the_strip_down_to_the_near_water():
+    img = np.arange(800, dtype=np.float64)[:, None].repeat(848, 1)
+    img = (img * 255 / 799).astype(np.uint8)  # brightness = row
+    p = PreprocessParams(size=288, crop="horizon_band", height=144, band_center=0.61)
+    out = crop_resize(img, p)
+    ref = cv2.resize(img[276:700], (288, 144), interpolation=cv2.INTER_AREA)  # 424 rows centred on row 488
+    assert out.shape == (144, 288) and np.array_equal(out, ref)
+    assert PreprocessParams.from_dict(p.to_dict()) == p and p.to_dict()["band_center"] == 0.61
+    assert "band_center" not in PreprocessParams(size=64, crop="horizon_band", height=16).to_dict()
+    # clamped inside the image
+    low = crop_resize(img, PreprocessParams(size=288, crop="horizon_band", height=144, band_center=0.95))
+    assert np.array_equal(low, cv2.resize(img[376:800], (288, 144), interpolation=cv2.INTER_AREA))
+    for bad in ({"band_center": 1.0, "crop": "horizon_band"}, {"band_center": 0.4}):
+        with pytest.raises(PreprocessError):
+            PreprocessParams(**bad)

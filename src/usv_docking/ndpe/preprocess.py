@@ -80,6 +80,9 @@ class PreprocessParams:
         ``"horizon_band"``: full width, the central rows in the output's aspect.
     :param height: network input height [px] for ``horizon_band`` (0, the default, means square:
         ``size``); must be 0 or ``size`` for ``center_square``.
+    :param band_center: the band's centre row as a fraction of the image height (``horizon_band``
+        only; 0.5: the middle). Below the middle keeps the near water line: from inside the dock
+        the back wall's top edge and foot lie well below the horizon.
     :param mean: subtracted after scaling to [0, 1] (unitless).
     :param std: divided by after subtracting the mean (unitless, > 0).
     :param interpolation: OpenCV resize method name; ``"area"`` (cv2.INTER_AREA).
@@ -91,6 +94,7 @@ class PreprocessParams:
     std: float = IMAGENET_GREY_STD
     interpolation: str = "area"
     height: int = 0
+    band_center: float = 0.5
 
     @property
     def shape(self) -> Tuple[int, int]:
@@ -106,6 +110,10 @@ class PreprocessParams:
             self.height == 0 or 8 <= self.height <= 4096
         ):
             raise PreprocessError("preprocess height must be 0 (square) or an integer in [8, 4096], got %r" % (self.height,))
+        if not (isinstance(self.band_center, (int, float)) and 0.0 < self.band_center < 1.0):
+            raise PreprocessError("preprocess band_center must be a fraction in (0, 1), got %r" % (self.band_center,))
+        if self.crop == "center_square" and self.band_center != 0.5:
+            raise PreprocessError("band_center applies to crop 'horizon_band' only")
         if self.crop == "center_square" and self.height not in (0, self.size):
             raise PreprocessError("crop 'center_square' is square: height must be 0 or %d, got %d" % (self.size, self.height))
         if self.interpolation not in _INTERPOLATIONS:
@@ -126,6 +134,8 @@ class PreprocessParams:
         d = dataclasses.asdict(self)
         if not d["height"]:
             del d["height"]
+        if d["band_center"] == 0.5:
+            del d["band_center"]
         return d
 
     @classmethod
@@ -197,7 +207,10 @@ def crop_resize(image: Any, params: PreprocessParams, encoding: Optional[str] = 
     out_h, out_w = params.shape
     if params.crop == "horizon_band":
         rows = min(h, max(1, int(round(w * out_h / float(out_w)))))
-        y0 = (h - rows) // 2
+        if params.band_center == 0.5:
+            y0 = (h - rows) // 2
+        else:
+            y0 = min(max(0, int(round(params.band_center * h - rows / 2.0))), h - rows)
         region = grey[y0 : y0 + rows, :]
     else:
         s = min(h, w)

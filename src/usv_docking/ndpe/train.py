@@ -480,6 +480,7 @@ class TrainConfig:
     image_size: int = 224
     crop: str = "center_square"
     image_height: int = 0
+    band_center: float = 0.5
     mc_samples: int = 16
     save_every: int = 1
     progress: bool = True
@@ -507,7 +508,8 @@ class TrainConfig:
 
     def preprocess_params(self) -> PreprocessParams:
         """The preprocessing this run trains with (``image_size``, ``crop``, ``image_height``)."""
-        return PreprocessParams(size=self.image_size, crop=self.crop, height=self.image_height)
+        return PreprocessParams(size=self.image_size, crop=self.crop, height=self.image_height,
+                                band_center=self.band_center)
 
 
 class TrainResult(NamedTuple):
@@ -696,6 +698,7 @@ def recalibrate(path: str, cache_dir: Optional[str] = None, progress: bool = Tru
     config.progress = progress
     model, stats, params = model_from_checkpoint(ck, path)
     config.image_size, config.crop, config.image_height = params.size, params.crop, params.height
+    config.band_center = params.band_center
     dist = DistInfo(0, 1, 0, resolve_device("cpu"), False)
     records, images, info = prepare_data(config, dist)
     fp_then = (ck.get("dataset") or {}).get("fingerprint")
@@ -1005,7 +1008,8 @@ def train(config: TrainConfig) -> TrainResult:
             ck = load_checkpoint(config.resume)
             tc = ck.get("train_config") or {}
             # A resumed run is the recorded run: same split, architecture and input size.
-            for k in ("seed", "val_fraction", "group_by_source", "val_by_scene", "backbone", "image_size", "crop", "image_height"):
+            for k in ("seed", "val_fraction", "group_by_source", "val_by_scene", "backbone", "image_size", "crop", "image_height",
+                      "band_center"):
                 if k in tc and tc[k] != getattr(config, k):
                     if dist.is_main:
                         _log.warning("--resume: using the run's %s=%r, not %r", k, tc[k], getattr(config, k))
@@ -1084,6 +1088,13 @@ def add_recipe_arguments(p: Any) -> None:
         "water line where the dock floats, at a higher resolution (default: %(default)s)",
     )
     p.add_argument(
+        "--band-center",
+        type=float,
+        default=0.5,
+        help="--crop horizon_band: the band's centre row as a fraction of the image height "
+        "(below 0.5 keeps more near water: the dock's foot seen from inside it) (default: %(default)s)",
+    )
+    p.add_argument(
         "--image-height",
         type=int,
         default=0,
@@ -1114,6 +1125,7 @@ def recipe_from_args(args: argparse.Namespace) -> Dict[str, Any]:
         image_size=args.image_size,
         crop=args.crop,
         image_height=args.image_height,
+        band_center=args.band_center,
         hflip=args.hflip,
         pretrained=args.pretrained,
     )
