@@ -127,8 +127,19 @@ def main(argv=None):
                    help="result name under bench/results/: NAME.json and NAME_trajectories.png [docking]")
     p.add_argument("--model", default=os.environ.get("BENCH_MODEL"),
                    help="NDPE checkpoint for the ndpe method [models/ndpe.pt]")
+    p.add_argument("--merge", action="store_true",
+                   help="keep the other methods already in bench/results/NAME.json (same starts required), so "
+                        "methods run in separate invocations end up side by side in one file")
     a = p.parse_args(argv)
     starts = trial_starts(a.trials)
+    out_json = os.path.join(ROOT, "bench", "results", a.out + ".json")
+    kept = {}
+    if a.merge and os.path.isfile(out_json):
+        with open(out_json) as f:
+            old = json.load(f)
+        if old.get("starts") != json.loads(json.dumps(starts)):
+            raise SystemExit("bench-docking: --merge: %s has other starts; run all methods again" % out_json)
+        kept = {m: v for m, v in old.get("methods", {}).items() if m not in a.methods.split(",")}
     results = {}
     t0 = time.monotonic()
     for method in a.methods.split(","):
@@ -152,19 +163,26 @@ def main(argv=None):
                       s["wind"]), flush=True)
         results[method] = {"summary": summarise(per), "per_trial": per}
     os.makedirs(os.path.join(ROOT, "bench", "results"), exist_ok=True)
-    plot(results, os.path.join(ROOT, "bench", "results", a.out + "_trajectories.png"))
-    out = {"methods": {m: dict(results[m]["summary"], per_trial=[{k: v for k, v in t.items() if k != "path"}
-                                                                  for t in results[m]["per_trial"]])
-                       for m in results},
+    methods = {m: dict(results[m]["summary"], per_trial=[{k: v for k, v in t.items() if k != "path"}
+                                                          for t in results[m]["per_trial"]])
+               for m in results}
+    for m, v in kept.items():  # --merge: methods from the earlier invocation, in the file's order
+        methods.setdefault(m, v)
+    # The paths are not kept in the JSON: with --merge this invocation's methods get their own plot.
+    plot(results, os.path.join(ROOT, "bench", "results", a.out + ("_" + "_".join(results) if kept else "")
+                               + "_trajectories.png"))
+    out = {"methods": methods,
            "trials": a.trials, "starts": starts, "wall_s": time.monotonic() - t0,
            "ndpe_model": _model_info(a.model or os.path.join(ROOT, "models", "ndpe.pt")) if "ndpe" in results else None,
            "success_rule": "footprint inside 1.5x1.5 m area, heading error <= 20 deg, <= 120 s, no contact > 0.5 m/s"}
-    with open(os.path.join(ROOT, "bench", "results", a.out + ".json"), "w") as f:
+    if kept:
+        out["merged"] = sorted(kept)
+    with open(out_json, "w") as f:
         json.dump(out, f, indent=1)
     print("bench-docking: " + "; ".join("%s %d/%d docked (median %.2f m, %.1f deg, %.0f s)" % (
         m, s["successes"], s["trials"], s["final_pos_err_m_median"] or float("nan"),
         s["final_yaw_err_deg_median"] or float("nan"), s["time_to_dock_s_median"] or float("nan"))
-        for m, s in ((m, results[m]["summary"]) for m in results)))
+        for m, s in ((m, methods[m]) for m in methods)))
 
 
 if __name__ == "__main__":
