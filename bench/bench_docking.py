@@ -155,6 +155,13 @@ def main(argv=None):
             r.update(wind=s["wind"], start_distance=s["distance"], start_bearing_deg=s["bearing_deg"],
                      start_heading_error_deg=s["heading_error_deg"])
             per.append(r)
+            # Progress on disk after every trial (NAME.partial.json), so a stopped run keeps its trials.
+            partial = {"partial": True, "method": method, "done": len(per), "of": len(starts),
+                       "summary": summarise(per), "per_trial": [{k2: v for k2, v in t.items() if k2 != "path"}
+                                                                for t in per]}
+            os.makedirs(os.path.dirname(out_json), exist_ok=True)
+            with open(out_json[:-len(".json")] + ".partial.json", "w") as f:
+                json.dump(partial, f, indent=1)
             print("%s %2d/%d: %s, %s, final %.2f m / %.1f deg, contacts over limit %d (start %.1f m, bearing %.0f, "
                   "heading %.0f deg, wind %.1f m/s)" % (
                       method, k + 1, len(starts), "SUCCESS" if r["success"] else "FAILURE", r["outcome"],
@@ -179,6 +186,10 @@ def main(argv=None):
         out["merged"] = sorted(kept)
     with open(out_json, "w") as f:
         json.dump(out, f, indent=1)
+    try:
+        os.remove(out_json[:-len(".json")] + ".partial.json")
+    except OSError:
+        pass
     print("bench-docking: " + "; ".join("%s %d/%d docked (median %.2f m, %.1f deg, %.0f s)" % (
         m, s["successes"], s["trials"], s["final_pos_err_m_median"] or float("nan"),
         s["final_yaw_err_deg_median"] or float("nan"), s["time_to_dock_s_median"] or float("nan"))
