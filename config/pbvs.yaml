@@ -84,6 +84,11 @@ supervisor:
   final_max_lateral: 0.55        # [m]
   final_max_heading: 0.7         # [rad] 40 deg
   final_misalign_time: 0.5       # [s]
+  # The last metres run on VIO: within this of D (in FINAL and DOCKED) the dock
+  # belief is frozen. Close up the camera sees only part of the dock and the NDPE
+  # is at its worst (0.6-1 m forward bias inside the dock), while VIO drifts
+  # centimetres over 2.5 m. 0: never freeze.
+  final_freeze_distance: 2.5     # [m]
   turn_clearance: 0.1            # [m] commit line = mouth - turning radius (0.674 m) - this
   # FINAL and DOCKED hold still (goal = own pose) while this many consecutive
   # estimates are rejected: the belief may be wrong and the blocks are close.

@@ -353,3 +353,18 @@ def test_configuration_errors_are_clear():
     f = DockFilter.from_params({"mode": "first_estimate", "init_count": 1, "chi2_threshold": 7})
     assert f.config.chi2_threshold == 7.0 and isinstance(f.config.chi2_threshold, float)
     assert f.config.mode == "first_estimate"
+
+
+def test_frozen_by_the_caller_ignores_estimates_and_never_goes_stale():
+    f, rng, t = initialised_filter()
+    before = f.belief
+    f.set_frozen(True, t)
+    for _ in range(50):  # 5 s of estimates 1 m off, and NaN ones: all ignored, nothing held
+        assert f.update(t, estimate(t, rng, offset=(1.0, 0.0, 0.0))).outcome == "ignored"
+        t += DT
+    s = f.state(t)
+    assert s.frozen and not s.holding and s.belief == before and s.consecutive_rejections == 0
+    f.set_frozen(False, t)
+    s = f.state(t + 0.5)
+    assert not s.frozen and not s.holding  # the staleness clock restarted at the thaw
+    assert f.update(t + 0.6, estimate(t + 0.6, rng)).accepted

@@ -318,3 +318,18 @@ def test_docked_goal_keeps_the_boats_lateral_offset():
         out = s.update(t + 0.1 * k + 0.1, in_dock(-0.1, 0.15, 0.0), fs())
     assert s.phase == DOCKED
     assert local(out.goal) == pytest.approx((s.config.final_goal_inset, 0.15, 0.0), abs=1e-9)
+
+
+def test_belief_freezes_in_the_last_metres_of_final_and_thaws_outside():
+    s = started()
+    t = to_final(s)
+    assert s.phase == FINAL
+    s.update(t + 0.1, in_dock(-3.0, 0.0, 0.0), fs())
+    assert not s.freeze_belief  # 3 m out: still servoing on estimates
+    s.update(t + 0.2, in_dock(-2.4, 0.0, 0.0), fs())
+    assert s.freeze_belief and s.config.final_freeze_distance == pytest.approx(2.5)
+    s.update(t + 0.3, in_dock(-2.6, 0.0, 0.0), fs())
+    assert s.freeze_belief  # stays frozen while in FINAL (the frozen belief does not move)
+    s.abort(t + 0.4, "test")
+    s.update(t + 0.5, in_dock(-2.6, 0.0, 0.0), fs())
+    assert not s.freeze_belief

@@ -395,6 +395,7 @@ class DockFilter:
         self._consecutive_rejections = 0
         self._reject_hold_since: Optional[float] = None
         self._reject_hold_reason = ""
+        self._frozen_by_caller = False
         self.accepted = 0
         self.ignored = 0
         self.reinitialisations = 0
@@ -423,9 +424,21 @@ class DockFilter:
         assert self._P is not None
         return self._P + self._Q * max(0.0, stamp - self._t_belief)
 
+    def set_frozen(self, frozen: bool, t: float) -> None:
+        """Freeze (or thaw) an initialised belief from outside at time ``t`` [s]: while frozen
+        every estimate is ``ignored`` and nothing holds or goes stale. The supervisor asks for
+        it in the last metres of FINAL, where the camera is too close to see the dock whole
+        and VIO drifts only centimetres. Thawing restarts the staleness clock at ``t``, so the
+        boat is not put on hold for the time it spent frozen."""
+        frozen = bool(frozen)
+        if self._frozen_by_caller and not frozen and self._mu is not None:
+            self._last_accept_t = float(t)
+            self._consecutive_rejections = 0
+        self._frozen_by_caller = frozen
+
     def state(self, t: float) -> FilterState:
         """Snapshot at time ``t`` [s]: belief, hold flag (staleness is judged against ``t``), counters."""
-        frozen = self.initialised and self.config.mode == "first_estimate"
+        frozen = self.initialised and (self.config.mode == "first_estimate" or self._frozen_by_caller)
         holding, reason, since = False, "", None
         if self.initialised and not frozen:
             if self._reject_hold_since is not None:
@@ -460,6 +473,11 @@ class DockFilter:
         Never raises on a bad estimate: it is counted under its reason and the
         reason is returned (and kept in :attr:`last_reason`).
         """
+        if self._mu is not None and self._frozen_by_caller:
+            self.ignored += 1
+            self._last_stamp = None
+            self.last_reason = "ignored: belief frozen for the final approach"
+            return FilterUpdate(False, "ignored", self.last_reason, float("nan"))
         meas, reason, detail = self._measurement(t, estimate)
         if meas is None:
             return self._reject(t, reason, detail)

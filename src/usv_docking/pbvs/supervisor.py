@@ -172,6 +172,9 @@ class SupervisorConfig:
     turn_clearance: float = config_param(0.1, "m", "room kept between the turning hull and the dock's mouth", 0.0, 5.0)
     final_pause_rejections: int = config_param(3, "-", "FINAL and DOCKED pause (goal = own pose) after this many "
                                                "consecutive rejected estimates (0: never)", 0, 1000)
+    final_freeze_distance: float = config_param(
+        2.5, "m", "in FINAL and DOCKED, within this of D the dock belief is frozen (freeze_belief): the last "
+        "metres run on VIO, which drifts centimetres over them, not on close-up estimates (0: never)", 0.0, 20.0)
     docked_margin: float = config_param(0.0, "m", "DOCKED needs the footprint this far inside the area", 0.0, 0.5)
     docked_heading_tol: float = config_param(0.26, "rad", "DOCKED needs the heading error below this (15 deg)", 0.0,
                                        math.pi, lo_open=True)
@@ -331,6 +334,9 @@ class DockingSupervisor:
         self._goal: Optional[Pose2D] = None
         self._cross_track_integral = 0.0  # [m]: ki * integral of the cross-track error in FINAL
         self._t_last: Optional[float] = None  # the previous update's time
+        #: True in the last ``final_freeze_distance`` of FINAL and in DOCKED: the caller freezes
+        #: the dock filter (``DockFilter.set_frozen``), see docs/pbvs.md.
+        self.freeze_belief = False
 
     @classmethod
     def from_params(cls, supervisor: Optional[Mapping[str, Any]] = None,
@@ -392,6 +398,12 @@ class DockingSupervisor:
         else:
             assert belief is not None and d_T_b is not None  # _check_aborts aborted otherwise
             self._dock_phases(t, dt, belief, world_T_base, d_T_b, filter_state)
+
+        if self.phase not in (FINAL, DOCKED):
+            self.freeze_belief = False
+        elif (not self.freeze_belief and d_T_b is not None and self.config.final_freeze_distance > 0
+              and math.hypot(d_T_b.x, d_T_b.y) <= self.config.final_freeze_distance):
+            self.freeze_belief = True  # stays until the boat leaves FINAL / DOCKED
 
         dist = heading = float("nan")
         if self._goal is not None and world_T_base is not None:
