@@ -103,11 +103,12 @@ def plot(results, path):
 
 def _model_info(path):
     """Which checkpoint the ndpe method ran (path and model id), for the record."""
-    try:
-        from usv_docking.ndpe.checkpoint import load_checkpoint
+    from usv_docking.ndpe.checkpoint import load_checkpoint
+    from usv_docking.ndpe.preprocess import NdpeError
 
+    try:
         return {"path": os.path.relpath(os.path.abspath(path), ROOT), "model_id": load_checkpoint(path)["model_id"]}
-    except Exception as e:  # the trials already ran; never lose them over the label
+    except (NdpeError, OSError, KeyError) as e:  # the trials already ran; never lose them over the label
         return {"path": path, "error": str(e)}
 
 
