@@ -697,10 +697,8 @@ def recalibrate(path: str, cache_dir: Optional[str] = None, progress: bool = Tru
     config.cache_dir = cache_dir or config.cache_dir
     config.progress = progress
     model, stats, params = model_from_checkpoint(ck, path)
-    config.image_size, config.crop, config.image_height = params.size, params.crop, params.height
-    config.band_center = params.band_center
     dist = DistInfo(0, 1, 0, resolve_device("cpu"), False)
-    records, images, info = prepare_data(config, dist)
+    records, images, info = prepare_data(config, dist, params)  # the checkpoint's own preprocessing
     fp_then = (ck.get("dataset") or {}).get("fingerprint")
     if fp_then and info["fingerprint"] != fp_then:
         raise NdpeError("%s: trained on dataset %s..., its data folders now hold %s...: cannot rebuild the split"
@@ -972,15 +970,18 @@ def fit(
     return TrainResult(model, history, best_epoch, best_val, stats, meta, paths)
 
 
-def prepare_data(config: TrainConfig, dist: DistInfo) -> Tuple[List[Record], np.ndarray, Dict[str, Any]]:
-    """Records, cached images and dataset info for ``config.data`` (the cache built once per node)."""
+def prepare_data(
+    config: TrainConfig, dist: DistInfo, params: Optional[PreprocessParams] = None
+) -> Tuple[List[Record], np.ndarray, Dict[str, Any]]:
+    """Records, cached images and dataset info for ``config.data`` (the cache built once per node);
+    ``params``: the preprocessing, by default ``config.preprocess_params()``."""
     records, issues = records_from_dataset_dirs(config.data)
     if dist.is_main and issues:
         _log.warning("%d dataset issue(s) (rows skipped); first: %s", len(issues), issues[0])
     if not records:
         raise NdpeError("no usable rows in %s" % ", ".join(config.data))
     fp = dataset_fingerprint(records)
-    params = config.preprocess_params()
+    params = params or config.preprocess_params()
     cache_dir = config.cache_dir or default_cache_dir()
     builder = dist.local_rank == 0
     images = None

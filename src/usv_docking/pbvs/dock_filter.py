@@ -475,7 +475,6 @@ class DockFilter:
         """
         if self._mu is not None and self._frozen_by_caller:
             self.ignored += 1
-            self._last_stamp = None
             self.last_reason = "ignored: belief frozen for the final approach"
             return FilterUpdate(False, "ignored", self.last_reason, float("nan"))
         meas, reason, detail = self._measurement(t, estimate)
