@@ -158,7 +158,7 @@ def main(argv=None):
             per.append(r)
             # Progress on disk after every trial (NAME.partial.json), so a stopped run keeps its trials.
             partial = {"partial": True, "method": method, "done": len(per), "of": len(starts),
-                       "summary": summarise(per), "per_trial": [{k2: v for k2, v in t.items() if k2 != "path"}
+                       "summary": summarise(per), "per_trial": [{k2: v for k2, v in t.items() if k2 not in ("path", "trace")}
                                                                 for t in per]}
             os.makedirs(os.path.dirname(out_json), exist_ok=True)
             with open(out_json[:-len(".json")] + ".partial.json", "w") as f:
@@ -171,7 +171,7 @@ def main(argv=None):
                       s["wind"]), flush=True)
         results[method] = {"summary": summarise(per), "per_trial": per}
     os.makedirs(os.path.join(ROOT, "bench", "results"), exist_ok=True)
-    methods = {m: dict(results[m]["summary"], per_trial=[{k: v for k, v in t.items() if k != "path"}
+    methods = {m: dict(results[m]["summary"], per_trial=[{k: v for k, v in t.items() if k not in ("path", "trace")}
                                                           for t in results[m]["per_trial"]])
                for m in results}
     for m, v in kept.items():  # --merge: methods from the earlier invocation, in the file's order

@@ -333,3 +333,69 @@ def test_belief_freezes_in_the_last_metres_of_final_and_thaws_outside():
     s.abort(t + 0.4, "test")
     s.update(t + 0.5, in_dock(-2.6, 0.0, 0.0), fs())
     assert not s.freeze_belief
+
+
+def test_docked_when_the_back_of_the_dock_stops_the_boat_short_of_the_believed_goal():
+    s = started()
+    t = to_final(s)
+    # Driving in: the belief says 0.45 m to go, and the boat still moves: not docked.
+    for k in range(40):
+        out = s.update(t + 0.1 * (k + 1), in_dock(-1.2 + 0.02 * k, 0.05, 0.03), fs())
+    assert out.phase == FINAL
+    t += 4.0
+    # Stopped 0.4 m short (the bow against the back wall while the belief reads the dock too
+    # far): a few mm of bobbing for stall_docked_time, then DOCKED, and the goal is where it
+    # stopped, so it no longer pushes into the blocks.
+    for k in range(int(s.config.stall_docked_time / 0.1) + 2):
+        out = s.update(t + 0.1 * k, in_dock(-0.4 + 0.003 * (k % 2), 0.05, 0.03), fs())
+        if out.phase == DOCKED:
+            break
+    assert out.phase == DOCKED and "stopped by the dock" in out.reason
+    assert 0.1 * k == pytest.approx(s.config.stall_docked_time, abs=0.15)
+    assert local(out.goal) == pytest.approx((-0.4 + 0.003 * (k % 2), 0.05, 0.0), abs=1e-6)
+
+
+@pytest.mark.parametrize("x, y, yaw, why", [
+    (-2.5, 0.0, 0.0, "before the commit line and 2.5 m short: stopped by wind, not by the dock"),
+    (-0.4, 0.4, 0.0, "0.4 m off the axis: the footprint (0.36 m to spare) would not fit at the goal"),
+    (-0.4, 0.0, 0.35, "20 deg heading error"),
+])
+def test_a_stop_that_is_not_the_back_of_the_dock_is_not_docked(x, y, yaw, why):
+    s = started()
+    t = to_final(s)
+    for k in range(100):
+        out = s.update(t + 0.1 * (k + 1), in_dock(x, y, yaw), fs())
+    assert out.phase == FINAL, why
+
+
+def test_a_pause_for_rejected_estimates_is_not_a_stall():
+    s = started()
+    t = to_final(s)
+    for k in range(50):  # 5 s paused on rejections, standing still near the goal
+        out = s.update(t + 0.1 * (k + 1), in_dock(-0.4, 0.0, 0.0), fs(rejections=5))
+    assert out.phase == FINAL and "paused" in out.reason
+    out = s.update(t + 5.2, in_dock(-0.4, 0.0, 0.0), fs())  # an estimate accepted again
+    assert out.phase == FINAL
+
+
+def test_stuck_at_the_mouth_backs_straight_out_then_approaches_again():
+    s = started()
+    t = to_final(s)
+    for k in range(40):  # caught on a corner of the mouth: 1.15 m short, not moving
+        out = s.update(t + 0.1 * (k + 1), in_dock(-1.15, 0.3, -0.3), fs())
+        if out.phase != FINAL:
+            break
+    assert out.phase == APPROACH and "stuck" in out.reason and "backing out" in out.reason
+    t += 0.1 * (k + 1)
+    x = -1.15
+    while x > s.commit_x:  # the goal stays just astern, at the boat's heading, until the commit line
+        boat = in_dock(x, 0.3, -0.3)
+        out = s.update(t, boat, fs())
+        g = boat.inverse().compose(out.goal)
+        assert out.phase == APPROACH and "backing out" in out.reason
+        assert g == pytest.approx((-s.config.backout_step, 0.0, 0.0), abs=1e-9)
+        x -= 0.05
+        t += 0.1
+    out = s.update(t, in_dock(x - 0.05, 0.3, -0.3), fs())
+    assert out.phase == APPROACH and "pre-dock point" in out.reason
+    assert local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)

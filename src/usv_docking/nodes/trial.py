@@ -73,7 +73,7 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator) -> Dict:
              DockingState.PHASE_FINAL: "FINAL", DockingState.PHASE_DOCKED: "DOCKED",
              DockingState.PHASE_ABORTED: "ABORTED"}
     lock = threading.Lock()
-    st: Dict = {"phases": [], "contacts": [], "path": [], "state": None}
+    st: Dict = {"phases": [], "contacts": [], "path": [], "trace": [], "state": None}
     wall0 = time.monotonic()
     while True:  # the master comes up with roslaunch
         try:
@@ -96,6 +96,15 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator) -> Dict:
             if not st["path"] or m.header.stamp.to_sec() - st["path"][-1][0] >= 0.5:
                 p = st["truth"][1]
                 st["path"].append((m.header.stamp.to_sec(), p.x, p.y, p.yaw))
+                s, dock = st["state"], st.get("dock")
+                if s is not None and dock is not None:
+                    # What the stack believes next to the truth: its heading error to the goal
+                    # (the belief's yaw in FINAL) against the true one, and the boat in D.
+                    rel = relative_pose(dock, p)
+                    st["trace"].append((round(m.header.stamp.to_sec(), 2), names[s.phase],
+                                        round(math.degrees(s.heading_error), 1) if math.isfinite(s.heading_error)
+                                        else None, round(math.degrees(-rel.yaw), 1), round(rel.x, 2),
+                                        round(rel.y, 2), s.reason[:90]))
 
     subs = [rospy.Subscriber("/pbvs/state", DockingState, on_state, queue_size=50),
             rospy.Subscriber("/sim/contact", ContactEvent, lambda m: st["contacts"].append(m.impact_speed),
@@ -133,7 +142,7 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator) -> Dict:
               "contacts_over_limit": sum(1 for c in st["contacts"] if c > CONTACT_LIMIT),
               "accepted_estimates": state.accepted_estimates if state else 0,
               "rejected_estimates": state.rejected_estimates if state else 0,
-              "path": st["path"], "wall_s": time.monotonic() - wall0}
+              "path": st["path"], "trace": st["trace"], "wall_s": time.monotonic() - wall0}
     if truth is not None and dock is not None:
         rel = relative_pose(dock, truth[1])  # the boat in the dock frame
         judged = docking_success(truth[1], dock)  # the trials' rule: footprint inside, heading <= 20 deg
@@ -176,7 +185,7 @@ def main(argv=None) -> int:
     else:
         print("docking_trial: FAILURE — no ground truth received (%s)" % r["outcome"])
     if a.json:
-        print(json.dumps({k: v for k, v in r.items() if k != "path"}))
+        print(json.dumps({k: v for k, v in r.items() if k not in ("path", "trace")}))
     return 0 if r["success"] else 1
 
 
