@@ -170,6 +170,12 @@ def main(argv=None):
                       r.get("contacts_over_limit", 0), s["distance"], s["bearing_deg"], s["heading_error_deg"],
                       s["wind"]), flush=True)
         results[method] = {"summary": summarise(per), "per_trial": per}
+        # What the stack believed next to the truth, every 0.5 s of every trial, for failure analysis:
+        # too big for bench/results/, so under build/ (git-ignored).
+        trace_dir = os.path.join(ROOT, "build", "bench")
+        os.makedirs(trace_dir, exist_ok=True)
+        with open(os.path.join(trace_dir, "%s_%s_traces.json" % (a.out, method)), "w") as f:
+            json.dump({str(t["seed"]): t.get("trace", []) for t in per}, f)
     os.makedirs(os.path.join(ROOT, "bench", "results"), exist_ok=True)
     methods = {m: dict(results[m]["summary"], per_trial=[{k: v for k, v in t.items() if k not in ("path", "trace")}
                                                           for t in results[m]["per_trial"]])

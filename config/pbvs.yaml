@@ -103,8 +103,10 @@ supervisor:
   # along the axis the NDPE reads too far close up), heading and offset good
   # enough for the footprint to fit at the goal, and VIO shows less than
   # stall_docked_motion of travel for stall_docked_time.
-  stall_docked_time: 3.0         # [s] 0: never
-  stall_docked_motion: 0.05      # [m]
+  # (The controller creeps onto its goal at 1-2 cm/s against the wind: with 3 s
+  # and 5 cm the oracle was declared docked 0.3-0.9 m short in 5 of 20 trials.)
+  stall_docked_time: 8.0         # [s] 0: never
+  stall_docked_motion: 0.04      # [m]
   stall_docked_distance: 1.0     # [m]
   # Stopped further out, past the commit line (the hull caught on a corner of
   # the mouth): FINAL -> APPROACH, the goal backout_step astern of the boat (in

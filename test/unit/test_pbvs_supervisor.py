@@ -363,7 +363,7 @@ def test_docked_when_the_back_of_the_dock_stops_the_boat_short_of_the_believed_g
 def test_a_stop_that_is_not_the_back_of_the_dock_is_not_docked(x, y, yaw, why):
     s = started()
     t = to_final(s)
-    for k in range(100):
+    for k in range(int(2 * s.config.stall_docked_time / 0.1)):
         out = s.update(t + 0.1 * (k + 1), in_dock(x, y, yaw), fs())
     assert out.phase == FINAL, why
 
@@ -371,17 +371,17 @@ def test_a_stop_that_is_not_the_back_of_the_dock_is_not_docked(x, y, yaw, why):
 def test_a_pause_for_rejected_estimates_is_not_a_stall():
     s = started()
     t = to_final(s)
-    for k in range(50):  # 5 s paused on rejections, standing still near the goal
+    for k in range(int(2 * s.config.stall_docked_time / 0.1)):  # paused on rejections, standing still near the goal
         out = s.update(t + 0.1 * (k + 1), in_dock(-0.4, 0.0, 0.0), fs(rejections=5))
     assert out.phase == FINAL and "paused" in out.reason
-    out = s.update(t + 5.2, in_dock(-0.4, 0.0, 0.0), fs())  # an estimate accepted again
+    out = s.update(t + 0.1 * (k + 2), in_dock(-0.4, 0.0, 0.0), fs())  # an estimate accepted again
     assert out.phase == FINAL
 
 
 def test_stuck_at_the_mouth_backs_straight_out_then_approaches_again():
     s = started()
     t = to_final(s)
-    for k in range(40):  # caught on a corner of the mouth: 1.15 m short, not moving
+    for k in range(int(s.config.stall_docked_time / 0.1) + 5):  # caught on a corner of the mouth, not moving
         out = s.update(t + 0.1 * (k + 1), in_dock(-1.15, 0.3, -0.3), fs())
         if out.phase != FINAL:
             break
@@ -399,3 +399,12 @@ def test_stuck_at_the_mouth_backs_straight_out_then_approaches_again():
     out = s.update(t, in_dock(x - 0.05, 0.3, -0.3), fs())
     assert out.phase == APPROACH and "pre-dock point" in out.reason
     assert local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)
+
+
+def test_creeping_onto_the_goal_against_the_wind_is_not_a_stop():
+    # The oracle trials of the 3 s / 5 cm rule: the controller creeps at 1.6 cm/s near the goal.
+    s = started()
+    t = to_final(s)
+    for k in range(150):  # 15 s
+        out = s.update(t + 0.1 * (k + 1), in_dock(-0.6 + 0.0016 * k, 0.0, 0.1), fs())
+    assert out.phase == FINAL, out.reason

@@ -80,7 +80,7 @@ blocks. Past the commit line it can no longer turn safely and is committed.
 Transitions (anything else raises :class:`SupervisorError`, an internal bug):
 IDLE -> SEARCH -> APPROACH -> ALIGN -> FINAL -> DOCKED in order; fall-backs
 ALIGN -> APPROACH (drifted beyond ``realign_radius`` from P) and FINAL ->
-APPROACH (misaligned before the commit line); any -> ABORTED
+APPROACH (misaligned before the commit line, or stuck at the mouth past it); any -> ABORTED
 (:meth:`~DockingSupervisor.abort`, the filter holding longer than
 ``hold_abort_timeout``, ``search_timeout``, ``docking_timeout``, the belief
 lost); ABORTED / DOCKED -> SEARCH on :meth:`~DockingSupervisor.start`.
@@ -191,10 +191,10 @@ class SupervisorConfig:
                                        math.pi, lo_open=True)
     docked_dwell: float = config_param(1.0, "s", "DOCKED conditions must hold this long", 0.0, 60.0)
     stall_docked_time: float = config_param(
-        3.0, "s", "FINAL -> DOCKED when committed, aligned, within stall_docked_distance of the final goal and "
+        8.0, "s", "FINAL -> DOCKED when committed, aligned, within stall_docked_distance of the final goal and "
         "moved less than stall_docked_motion for this long: the back of the dock stops the boat (0: never)",
         0.0, 60.0)
-    stall_docked_motion: float = config_param(0.05, "m", "the boat moved at most this (VIO) to count as stopped",
+    stall_docked_motion: float = config_param(0.04, "m", "the boat moved at most this (VIO) to count as stopped",
                                               0.0, 1.0, lo_open=True)
     backout_step: float = config_param(
         0.15, "m", "backing out after being stuck at the mouth: the goal is this far astern of the boat (within "
