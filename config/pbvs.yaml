@@ -86,8 +86,8 @@ supervisor:
   final_misalign_time: 0.5       # [s]
   # The last metres run on VIO: within this of D (in FINAL and DOCKED) the dock
   # belief is frozen. Close up the camera sees only part of the dock and the NDPE
-  # is at its worst (0.6-1 m too far inside the dock, 0.5 m median across the
-  # axis at 1.5-2.5 m), while VIO drifts centimetres over 2.5 m. 0: never freeze.
+  # is at its worst (0.6-1 m forward bias inside the dock), while VIO drifts
+  # centimetres over 2.5 m. 0: never freeze.
   final_freeze_distance: 2.5     # [m]
   turn_clearance: 0.1            # [m] commit line = mouth - turning radius (0.674 m) - this
   # FINAL and DOCKED hold still (goal = own pose) while this many consecutive
@@ -98,20 +98,6 @@ supervisor:
   docked_margin: 0.0             # [m] the trials' rule (footprint fully inside); in the simulator the bow settles 2 cm off the back wall
   docked_heading_tol: 0.26       # [rad] 15 deg (the success rule allows 20)
   docked_dwell: 1.0              # [s]
-  # Also DOCKED when the back of the dock stops the boat: committed, at most
-  # stall_docked_distance short of the final goal by the belief (whose range
-  # along the axis the NDPE reads too far close up), heading and offset good
-  # enough for the footprint to fit at the goal, and VIO shows less than
-  # stall_docked_motion of travel for stall_docked_time.
-  # (The controller creeps onto its goal at 1-2 cm/s against the wind: with 3 s
-  # and 5 cm the oracle was declared docked 0.3-0.9 m short in 5 of 20 trials.)
-  stall_docked_time: 8.0         # [s] 0: never
-  stall_docked_motion: 0.04      # [m]
-  stall_docked_distance: 1.0     # [m]
-  # Stopped further out, past the commit line (the hull caught on a corner of
-  # the mouth): FINAL -> APPROACH, the goal backout_step astern of the boat (in
-  # the controller's arrival radius: it backs straight out) until the commit line.
-  backout_step: 0.15             # [m] 0: turn toward the pre-dock point at once
   # SEARCH: turn in place (goal yaw search_yaw_step ahead, CCW) until the dock
   # is seen; false: command nothing.
   search_spin: true

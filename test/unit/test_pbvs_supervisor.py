@@ -36,10 +36,10 @@ DOCK = Pose2D.make(5.0, -3.0, 0.7)
 P_X = -3.25  # pre-dock point in D: opening (-0.75) minus predock_distance (2.5)
 
 
-def fs(belief=DOCK, holding=False, hold_since=None, hold_reason="", rejections=0):
+def fs(belief=DOCK, holding=False, hold_since=None, hold_reason="", rejections=0, frozen=False):
     """A FilterState as DockFilter.state() would give it."""
     return FilterState(
-        t=0.0, mode="every_frame", initialised=belief is not None, belief=belief, covariance=None, frozen=False,
+        t=0.0, mode="every_frame", initialised=belief is not None, belief=belief, covariance=None, frozen=frozen,
         holding=holding, hold_reason=hold_reason, hold_since=hold_since, last_accepted_t=0.0,
         consecutive_rejections=rejections, accepted=10, rejected=0, rejected_by_reason={}, ignored=0, pending=0,
         reinitialisations=0, last_reason="accepted (chi2 1.00)",
@@ -335,76 +335,16 @@ def test_belief_freezes_in_the_last_metres_of_final_and_thaws_outside():
     assert not s.freeze_belief
 
 
-def test_docked_when_the_back_of_the_dock_stops_the_boat_short_of_the_believed_goal():
+def test_rejections_left_over_from_before_the_freeze_do_not_pause_the_frozen_final_approach():
+    # A trial sat 70 s paused in FINAL: 5 rejections counted just before the freeze, and a frozen
+    # filter ignores every estimate, so the count never went back to 0.
     s = started()
     t = to_final(s)
-    # Driving in: the belief says 0.45 m to go, and the boat still moves: not docked.
-    for k in range(40):
-        out = s.update(t + 0.1 * (k + 1), in_dock(-1.2 + 0.02 * k, 0.05, 0.03), fs())
-    assert out.phase == FINAL
-    t += 4.0
-    # Stopped 0.4 m short (the bow against the back wall while the belief reads the dock too
-    # far): a few mm of bobbing for stall_docked_time, then DOCKED, and the goal is where it
-    # stopped, so it no longer pushes into the blocks.
-    for k in range(int(s.config.stall_docked_time / 0.1) + 2):
-        out = s.update(t + 0.1 * k, in_dock(-0.4 + 0.003 * (k % 2), 0.05, 0.03), fs())
-        if out.phase == DOCKED:
-            break
-    assert out.phase == DOCKED and "stopped by the dock" in out.reason
-    assert 0.1 * k == pytest.approx(s.config.stall_docked_time, abs=0.15)
-    assert local(out.goal) == pytest.approx((-0.4 + 0.003 * (k % 2), 0.05, 0.0), abs=1e-6)
-
-
-@pytest.mark.parametrize("x, y, yaw, why", [
-    (-2.5, 0.0, 0.0, "before the commit line and 2.5 m short: stopped by wind, not by the dock"),
-    (-0.4, 0.4, 0.0, "0.4 m off the axis: the footprint (0.36 m to spare) would not fit at the goal"),
-    (-0.4, 0.0, 0.35, "20 deg heading error"),
-])
-def test_a_stop_that_is_not_the_back_of_the_dock_is_not_docked(x, y, yaw, why):
-    s = started()
-    t = to_final(s)
-    for k in range(int(2 * s.config.stall_docked_time / 0.1)):
-        out = s.update(t + 0.1 * (k + 1), in_dock(x, y, yaw), fs())
-    assert out.phase == FINAL, why
-
-
-def test_a_pause_for_rejected_estimates_is_not_a_stall():
-    s = started()
-    t = to_final(s)
-    for k in range(int(2 * s.config.stall_docked_time / 0.1)):  # paused on rejections, standing still near the goal
-        out = s.update(t + 0.1 * (k + 1), in_dock(-0.4, 0.0, 0.0), fs(rejections=5))
-    assert out.phase == FINAL and "paused" in out.reason
-    out = s.update(t + 0.1 * (k + 2), in_dock(-0.4, 0.0, 0.0), fs())  # an estimate accepted again
-    assert out.phase == FINAL
-
-
-def test_stuck_at_the_mouth_backs_straight_out_then_approaches_again():
-    s = started()
-    t = to_final(s)
-    for k in range(int(s.config.stall_docked_time / 0.1) + 5):  # caught on a corner of the mouth, not moving
-        out = s.update(t + 0.1 * (k + 1), in_dock(-1.15, 0.3, -0.3), fs())
-        if out.phase != FINAL:
-            break
-    assert out.phase == APPROACH and "stuck" in out.reason and "backing out" in out.reason
-    t += 0.1 * (k + 1)
-    x = -1.15
-    while x > s.commit_x:  # the goal stays just astern, at the boat's heading, until the commit line
-        boat = in_dock(x, 0.3, -0.3)
-        out = s.update(t, boat, fs())
-        g = boat.inverse().compose(out.goal)
-        assert out.phase == APPROACH and "backing out" in out.reason
-        assert g == pytest.approx((-s.config.backout_step, 0.0, 0.0), abs=1e-9)
-        x -= 0.05
-        t += 0.1
-    out = s.update(t, in_dock(x - 0.05, 0.3, -0.3), fs())
-    assert out.phase == APPROACH and "pre-dock point" in out.reason
-    assert local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)
-
-
-def test_creeping_onto_the_goal_against_the_wind_is_not_a_stop():
-    # The oracle trials of the 3 s / 5 cm rule: the controller creeps at 1.6 cm/s near the goal.
-    s = started()
-    t = to_final(s)
-    for k in range(150):  # 15 s
-        out = s.update(t + 0.1 * (k + 1), in_dock(-0.6 + 0.0016 * k, 0.0, 0.1), fs())
-    assert out.phase == FINAL, out.reason
+    out = s.update(t + 0.1, in_dock(-2.0, 0.0, 0.0), fs(rejections=5))
+    assert "paused" in out.reason  # not frozen yet: the estimates disagree with the belief
+    out = s.update(t + 0.2, in_dock(-2.0, 0.0, 0.0), fs(rejections=5, frozen=True))
+    assert out.phase == FINAL and "paused" not in out.reason and local(out.goal)[0] > -2.0
+    for k in range(12):  # and DOCKED holds its goal, not the boat's pose
+        out = s.update(t + 0.3 + 0.1 * k, in_dock(-0.1, 0.1, 0.0), fs(rejections=5, frozen=True))
+    assert out.phase == DOCKED
+    assert local(out.goal) == pytest.approx((s.config.final_goal_inset, 0.1, 0.0), abs=1e-9)

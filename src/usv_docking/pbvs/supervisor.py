@@ -51,18 +51,7 @@ x = -0.75, see :mod:`usv_docking.pbvs.success`):
   if a current pushes the boat out. It follows the belief (not a pose latched
   in the world), so a VIO pose jump is corrected once the filter recovers;
   while estimates are being rejected (``final_pause_rejections``) the goal is
-  the boat's own pose instead. Also DOCKED when the boat *stops* in FINAL:
-  committed, within ``stall_docked_distance`` of the final goal by the belief,
-  heading and lateral offset good enough for the footprint to fit were it at
-  the goal, and VIO shows less than ``stall_docked_motion`` of travel for
-  ``stall_docked_time`` while driving in: the back of the dock has stopped it,
-  and the belief's along-axis range is what is wrong (the NDPE reads the dock
-  too far close up). The goal is then the boat's own along-axis position, so
-  it stops pushing into the back of the dock. Stopped further out (the hull
-  caught on a corner of the mouth): FINAL -> APPROACH, backing out.
-* APPROACH after that fall-back: the goal is ``backout_step`` astern of the
-  boat until it is back outside the commit line, so it backs straight out
-  instead of turning against the blocks, then turns toward P.
+  the boat's own pose instead.
 * ABORTED: no goal; ``reason`` says why.
 
 Why it is shaped like this (the underactuated hull; the paper's two failures
@@ -80,7 +69,7 @@ blocks. Past the commit line it can no longer turn safely and is committed.
 Transitions (anything else raises :class:`SupervisorError`, an internal bug):
 IDLE -> SEARCH -> APPROACH -> ALIGN -> FINAL -> DOCKED in order; fall-backs
 ALIGN -> APPROACH (drifted beyond ``realign_radius`` from P) and FINAL ->
-APPROACH (misaligned before the commit line, or stuck at the mouth past it); any -> ABORTED
+APPROACH (misaligned before the commit line); any -> ABORTED
 (:meth:`~DockingSupervisor.abort`, the filter holding longer than
 ``hold_abort_timeout``, ``search_timeout``, ``docking_timeout``, the belief
 lost); ABORTED / DOCKED -> SEARCH on :meth:`~DockingSupervisor.start`.
@@ -190,19 +179,6 @@ class SupervisorConfig:
     docked_heading_tol: float = config_param(0.26, "rad", "DOCKED needs the heading error below this (15 deg)", 0.0,
                                        math.pi, lo_open=True)
     docked_dwell: float = config_param(1.0, "s", "DOCKED conditions must hold this long", 0.0, 60.0)
-    stall_docked_time: float = config_param(
-        8.0, "s", "FINAL -> DOCKED when committed, aligned, within stall_docked_distance of the final goal and "
-        "moved less than stall_docked_motion for this long: the back of the dock stops the boat (0: never)",
-        0.0, 60.0)
-    stall_docked_motion: float = config_param(0.04, "m", "the boat moved at most this (VIO) to count as stopped",
-                                              0.0, 1.0, lo_open=True)
-    backout_step: float = config_param(
-        0.15, "m", "backing out after being stuck at the mouth: the goal is this far astern of the boat (within "
-        "the controller's arrival radius, so it backs straight out instead of turning against the blocks) until "
-        "the commit line; 0: turn toward P at once", 0.0, 1.0)
-    stall_docked_distance: float = config_param(
-        1.0, "m", "stopped at most this short of the final goal along the axis (the NDPE reads the dock too far "
-        "close up)", 0.0, 2.5)
     search_spin: bool = config_param(True, "-", "SEARCH turns the boat in place to bring the dock into view")
     search_yaw_step: float = config_param(0.5, "rad", "SEARCH goal yaw this far ahead of the boat's (CCW)", -math.pi,
                                     math.pi)
@@ -356,9 +332,6 @@ class DockingSupervisor:
         self._misaligned_since: Optional[float] = None
         self._docked_since: Optional[float] = None
         self._goal: Optional[Pose2D] = None
-        self._docked_x = self.config.final_goal_inset  # [m] x in D of the DOCKED goal
-        self._backing_out = False  # APPROACH after being stuck at the mouth, until past the commit line
-        self._track: Deque[tuple] = collections.deque()  # (t, x, y) of W_T_B in FINAL, for the stall rule
         self._cross_track_integral = 0.0  # [m]: ki * integral of the cross-track error in FINAL
         self._t_last: Optional[float] = None  # the previous update's time
         #: True in the last ``final_freeze_distance`` of FINAL and in DOCKED: the caller freezes
@@ -450,8 +423,6 @@ class DockingSupervisor:
         self._misaligned_since = None
         self._docked_since = None
         self._cross_track_integral = 0.0
-        self._track.clear()
-        self._backing_out = False
         if phase == ABORTED:
             self._goal = None
 
@@ -494,13 +465,6 @@ class DockingSupervisor:
         yaw_err = wrap_angle(-b.yaw)  # dock yaw minus boat yaw
 
         if self.phase == APPROACH:
-            if self._backing_out and b.x <= self.commit_x:
-                self._backing_out = False
-            if self._backing_out:
-                # Too close to the blocks to turn: back straight out, keeping the heading.
-                self._goal = world_T_base.compose(Pose2D(-c.backout_step, 0.0, 0.0))
-                self.reason = "APPROACH: backing out, %.2f m inside the commit line" % (b.x - self.commit_x)
-                return
             if to_p <= c.predock_radius:
                 self._goto(t, ALIGN, "at the pre-dock point (%.2f m): turning onto the dock axis" % to_p)
             else:
@@ -522,13 +486,14 @@ class DockingSupervisor:
 
         # FINAL: first the pause, then the fall-back, then success, then the carrot.
         n_rej = fs.consecutive_rejections
-        if c.final_pause_rejections > 0 and n_rej >= c.final_pause_rejections:
+        # Not while the belief is frozen: no estimate is tested against it then, so the count is
+        # left over from before the freeze and would pause the boat for good (seen in a trial).
+        if c.final_pause_rejections > 0 and n_rej >= c.final_pause_rejections and not fs.frozen:
             # The estimates disagree with the belief: it may be wrong (a VIO pose jump), and the
             # blocks are close. Neither steer nor fall back on it until the filter accepts an
             # estimate or re-initialises.
             self._goal = world_T_base
             self._misaligned_since = self._docked_since = None
-            self._track.clear()  # standing still on purpose is not being stopped by the dock
             self.reason = "FINAL: paused, %d consecutive estimates rejected (%s)" % (n_rej, fs.last_reason)
             return
         lim = c.final_cross_track_max
@@ -554,60 +519,26 @@ class DockingSupervisor:
             if t - self._docked_since >= c.docked_dwell:
                 self._goto(t, DOCKED, "docked: footprint %.2f m inside the area, heading error %.1f deg" % (
                     margin, math.degrees(yaw_err)))
-                self._docked_x = final_x
                 self._docked_goal(belief, world_T_base, fs)
                 return
         else:
             self._docked_since = None
-        stopped = self._stopped_for(t, world_T_base)
-        if (stopped is not None and b.x >= self.commit_x and final_x - b.x <= c.stall_docked_distance
-                and abs(yaw_err) <= c.docked_heading_tol
-                and area_margin(Pose2D(final_x, b.y, b.yaw), Pose2D.identity(), geo.hull, geo.dock)
-                >= c.docked_margin):
-            self._goto(t, DOCKED, "docked: stopped by the dock %.2f m short of the believed goal (moved %.3f m in "
-                       "%.1f s), heading error %.1f deg" % (final_x - b.x, stopped, c.stall_docked_time,
-                                                              math.degrees(yaw_err)))
-            self._docked_x = b.x
-            self._docked_goal(belief, world_T_base, fs)
-            return
-        if stopped is not None and b.x >= self.commit_x and final_x - b.x > c.stall_docked_distance:
-            self._goto(t, APPROACH, "stuck %.2f m short of the final goal (moved %.3f m in %.1f s, %.2f m off the "
-                       "axis, heading error %.0f deg): backing out" % (final_x - b.x, stopped, c.stall_docked_time,
-                                                                     b.y, math.degrees(yaw_err)))
-            self._backing_out = c.backout_step > 0
-            self._goal = world_T_base.compose(Pose2D(-c.backout_step, 0.0, 0.0)) if self._backing_out else predock
-            return
 
         self._goal = self._carrot(belief, b)
         self.reason = "FINAL: %.2f m to go, %.2f m off the axis, heading error %.1f deg%s" % (
             final_x - b.x, b.y, math.degrees(yaw_err), " (committed)" if b.x >= self.commit_x else "")
 
-    def _stopped_for(self, t: float, world_T_base: Pose2D) -> Optional[float]:
-        """The farthest the boat got [m] from its pose ``stall_docked_time`` ago if that is at most
-        ``stall_docked_motion`` (it has stopped), else None; records the pose (FINAL only)."""
-        c = self.config
-        if c.stall_docked_time <= 0:
-            return None
-        tr = self._track
-        tr.append((t, world_T_base.x, world_T_base.y))
-        while len(tr) > 1 and t - tr[1][0] >= c.stall_docked_time:
-            tr.popleft()
-        if t - tr[0][0] < c.stall_docked_time:
-            return None
-        x0, y0 = tr[0][1], tr[0][2]
-        moved = max(math.hypot(x - x0, y - y0) for _, x, y in tr)
-        return moved if moved <= c.stall_docked_motion else None
-
     def _docked_goal(self, belief: Pose2D, world_T_base: Pose2D, fs: FilterState) -> None:
         c = self.config
-        if c.final_pause_rejections > 0 and fs.consecutive_rejections >= c.final_pause_rejections:
+        if (c.final_pause_rejections > 0 and fs.consecutive_rejections >= c.final_pause_rejections
+                and not fs.frozen):
             self._goal = world_T_base
             self.reason = "DOCKED: holding still, %d consecutive estimates rejected" % fs.consecutive_rejections
         else:
             # At the boat's own lateral offset: the hull cannot move sideways, and a goal beside it
             # would have the controller turn toward it inside the dock.
             b = belief.inverse().compose(world_T_base)
-            self._goal = belief.compose(Pose2D(self._docked_x, b.y, 0.0))
+            self._goal = belief.compose(Pose2D(c.final_goal_inset, b.y, 0.0))
             if not self.reason.startswith("docked:"):
                 self.reason = "DOCKED: holding at the final goal"
 
