@@ -49,6 +49,11 @@ def trial_starts(n: int, seed: int = 2026):
     return out
 
 
+def for_json(trial):
+    """A trial's record without its path and belief trace (those go to the plot and build/bench/)."""
+    return {k: v for k, v in trial.items() if k not in ("path", "trace")}
+
+
 def summarise(trials):
     ok = [t for t in trials if t.get("success")]
     med = lambda xs: statistics.median(xs) if xs else None  # noqa: E731
@@ -158,8 +163,7 @@ def main(argv=None):
             per.append(r)
             # Progress on disk after every trial (NAME.partial.json), so a stopped run keeps its trials.
             partial = {"partial": True, "method": method, "done": len(per), "of": len(starts),
-                       "summary": summarise(per), "per_trial": [{k2: v for k2, v in t.items() if k2 not in ("path", "trace")}
-                                                                for t in per]}
+                       "summary": summarise(per), "per_trial": [for_json(t) for t in per]}
             os.makedirs(os.path.dirname(out_json), exist_ok=True)
             with open(out_json[:-len(".json")] + ".partial.json", "w") as f:
                 json.dump(partial, f, indent=1)
@@ -177,8 +181,7 @@ def main(argv=None):
         with open(os.path.join(trace_dir, "%s_%s_traces.json" % (a.out, method)), "w") as f:
             json.dump({str(t["seed"]): t.get("trace", []) for t in per}, f)
     os.makedirs(os.path.join(ROOT, "bench", "results"), exist_ok=True)
-    methods = {m: dict(results[m]["summary"], per_trial=[{k: v for k, v in t.items() if k not in ("path", "trace")}
-                                                          for t in results[m]["per_trial"]])
+    methods = {m: dict(results[m]["summary"], per_trial=[for_json(t) for t in results[m]["per_trial"]])
                for m in results}
     for m, v in kept.items():  # --merge: methods from the earlier invocation, in the file's order
         methods.setdefault(m, v)

@@ -11,7 +11,14 @@ import yaml
 
 from usv_docking.geometry import Pose2D
 from usv_docking.pbvs import supervisor as sup_mod
-from usv_docking.pbvs.dock_filter import FilterConfig, FilterState, PbvsConfigError, describe_config
+from usv_docking.pbvs.dock_filter import (
+    DockEstimate,
+    DockFilter,
+    FilterConfig,
+    FilterState,
+    PbvsConfigError,
+    describe_config,
+)
 from usv_docking.pbvs.supervisor import (
     ABORTED,
     ALIGN,
@@ -337,14 +344,25 @@ def test_belief_freezes_in_the_last_metres_of_final_and_thaws_outside():
 
 def test_rejections_left_over_from_before_the_freeze_do_not_pause_the_frozen_final_approach():
     # A trial sat 70 s paused in FINAL: 5 rejections counted just before the freeze, and a frozen
-    # filter ignores every estimate, so the count never went back to 0.
+    # filter ignores every estimate, so the count never went back to 0. The real filter here.
+    def filter_estimate(t, offset=(0.0, 0.0, 0.0)):  # the dock seen from 4 m out, exactly
+        boat = DOCK.compose(Pose2D.make(-4.0, 0.0, 0.0))
+        rel = boat.inverse().compose(Pose2D.make(DOCK.x + offset[0], DOCK.y + offset[1], DOCK.yaw))
+        return DockEstimate(t, rel, boat.compose(rel), (0.0025, 0, 0, 0, 0.0025, 0, 0, 0, 0.0003))
+
+    f = DockFilter()
+    for k in range(3):
+        f.update(0.1 * k, filter_estimate(0.1 * k))
+    for k in range(3, 8):  # 5 estimates 1 m off: rejected
+        assert not f.update(0.1 * k, filter_estimate(0.1 * k, offset=(1.0, 0.0, 0.0))).accepted
     s = started()
     t = to_final(s)
-    out = s.update(t + 0.1, in_dock(-2.0, 0.0, 0.0), fs(rejections=5))
+    out = s.update(t + 0.1, in_dock(-2.0, 0.0, 0.0), f.state(0.8))
     assert "paused" in out.reason  # not frozen yet: the estimates disagree with the belief
-    out = s.update(t + 0.2, in_dock(-2.0, 0.0, 0.0), fs(rejections=5, frozen=True))
+    f.set_frozen(True, 0.9)
+    out = s.update(t + 0.2, in_dock(-2.0, 0.0, 0.0), f.state(0.9))
     assert out.phase == FINAL and "paused" not in out.reason and local(out.goal)[0] > -2.0
     for k in range(12):  # and DOCKED holds its goal, not the boat's pose
-        out = s.update(t + 0.3 + 0.1 * k, in_dock(-0.1, 0.1, 0.0), fs(rejections=5, frozen=True))
+        out = s.update(t + 0.3 + 0.1 * k, in_dock(-0.1, 0.1, 0.0), f.state(1.0 + 0.1 * k))
     assert out.phase == DOCKED
     assert local(out.goal) == pytest.approx((s.config.final_goal_inset, 0.1, 0.0), abs=1e-9)

@@ -429,11 +429,17 @@ class DockFilter:
         every estimate is ``ignored`` and nothing holds or goes stale. The supervisor asks for
         it in the last metres of FINAL, where the camera is too close to see the dock whole
         and VIO drifts only centimetres. Thawing restarts the staleness clock at ``t``, so the
-        boat is not put on hold for the time it spent frozen."""
+        boat is not put on hold for the time it spent frozen. Freezing and thawing both clear the
+        consecutive-rejection count and its hold: no estimate is tested against a frozen belief,
+        so a count left over from before the freeze would otherwise pause the supervisor's final
+        approach for good (seen in a trial: 70 s until the timeout)."""
         frozen = bool(frozen)
-        if self._frozen_by_caller and not frozen and self._mu is not None:
-            self._last_accept_t = float(t)
+        if frozen != self._frozen_by_caller and self._mu is not None:
+            if not frozen:
+                self._last_accept_t = float(t)
             self._consecutive_rejections = 0
+            self._reject_hold_since = None
+            self._reject_hold_reason = ""
         self._frozen_by_caller = frozen
 
     def state(self, t: float) -> FilterState:

@@ -486,9 +486,7 @@ class DockingSupervisor:
 
         # FINAL: first the pause, then the fall-back, then success, then the carrot.
         n_rej = fs.consecutive_rejections
-        # Not while the belief is frozen: no estimate is tested against it then, so the count is
-        # left over from before the freeze and would pause the boat for good (seen in a trial).
-        if c.final_pause_rejections > 0 and n_rej >= c.final_pause_rejections and not fs.frozen:
+        if c.final_pause_rejections > 0 and n_rej >= c.final_pause_rejections:
             # The estimates disagree with the belief: it may be wrong (a VIO pose jump), and the
             # blocks are close. Neither steer nor fall back on it until the filter accepts an
             # estimate or re-initialises.
@@ -530,8 +528,7 @@ class DockingSupervisor:
 
     def _docked_goal(self, belief: Pose2D, world_T_base: Pose2D, fs: FilterState) -> None:
         c = self.config
-        if (c.final_pause_rejections > 0 and fs.consecutive_rejections >= c.final_pause_rejections
-                and not fs.frozen):
+        if c.final_pause_rejections > 0 and fs.consecutive_rejections >= c.final_pause_rejections:
             self._goal = world_T_base
             self.reason = "DOCKED: holding still, %d consecutive estimates rejected" % fs.consecutive_rejections
         else:
