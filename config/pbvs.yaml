@@ -104,7 +104,9 @@ supervisor:
   search_yaw_step: 0.5           # [rad] 29 deg
   # Aborts.
   search_timeout: 120.0          # [s] no dock found (0: never)
-  hold_abort_timeout: 15.0       # [s] filter on hold this long while docking
+  hold_abort_timeout: 15.0       # [s] filter on hold this long while docking: forget the belief and SEARCH again
+                                 #     (ABORTED past the commit line or after hold_research_max re-searches)
+  hold_research_max: 3           # [-] re-searches after long holds before ABORTED (0: abort at once)
   docking_timeout: 300.0         # [s] not docked this long after start (0: never)
 
 geometry:

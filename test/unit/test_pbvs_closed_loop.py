@@ -184,6 +184,8 @@ def run_trial(seed: int, distance: float, bearing_deg: float, heading_err_deg: f
         if state.belief is not None:
             beliefs.append(state.belief)
         out = sup.update(t, reported, state)
+        if sup.take_reset_request():
+            filt.reset()
         if out.phase != phases[-1]:
             phases.append(out.phase)
         if out.phase == APPROACH and approach_t is None:

@@ -121,7 +121,9 @@ def test_align_then_final_then_docked_with_goals():
     s.update(0.0, in_dock(-8.0, 0.0, 0.0), fs())
     out = s.update(0.1, in_dock(P_X + 0.3, 0.1, 1.4), fs())
     assert out.phase == ALIGN
-    assert local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)
+    # Turn in place: the boat's own position, the dock's yaw.
+    assert local(out.goal) == pytest.approx((P_X + 0.3, 0.1, 0.0), abs=1e-9)
+    assert out.distance_error == pytest.approx(0.0, abs=1e-9) and out.heading_error == pytest.approx(-1.4)
     # Heading error 20 deg: still aligning.
     assert s.update(0.2, in_dock(P_X, 0.1, math.radians(20)), fs()).phase == ALIGN
     out = s.update(0.3, in_dock(P_X, 0.1, math.radians(5)), fs())
@@ -213,12 +215,65 @@ def test_abort_mid_approach():
 
 
 def test_aborts_when_the_filter_holds_too_long():
-    s = started()
+    s = started(SupervisorConfig(hold_research_max=0))
     s.update(0.0, in_dock(-8.0, 2.0, 0.5), fs())
     held = fs(holding=True, hold_since=1.0, hold_reason="stale: no estimate accepted for 3.0 s")
     assert s.update(15.9, in_dock(-7.0, 2.0, 0.5), held).phase == APPROACH
     out = s.update(16.1, in_dock(-7.0, 2.0, 0.5), held)
     assert out.phase == ABORTED and "on hold for 15.1 s" in out.reason and "stale" in out.reason
+    assert not s.take_reset_request()
+
+
+def test_a_long_hold_forgets_the_belief_and_searches_again_then_aborts():
+    # Three of eight NDPE failures in one bench run were this abort, with the boat turned away from
+    # the dock: forgetting the belief and turning in place finds it again.
+    s = started(SupervisorConfig(hold_research_max=2))
+    boat = in_dock(-7.0, 2.0, 0.5)
+    s.update(0.0, boat, fs())
+    held = fs(holding=True, hold_since=1.0, hold_reason="stale: no estimate accepted for 3.0 s")
+    out = s.update(16.1, boat, held)
+    assert out.phase == SEARCH and "searching again (1 of 2)" in out.reason and "stale" in out.reason
+    # Until the caller has reset the filter, the old belief does not count: still searching, spinning.
+    out = s.update(16.2, boat, fs())
+    assert out.phase == SEARCH and out.goal.yaw == pytest.approx(boat.yaw + s.config.search_yaw_step)
+    assert s.take_reset_request() and not s.take_reset_request()
+    assert s.update(16.3, boat, fs(belief=None)).phase == SEARCH  # the caller forgot it
+    assert s.update(17.0, boat, fs()).phase == APPROACH  # a new belief: approaching again
+    # In ALIGN too (the second and last re-search), then ABORTED.
+    s.update(18.0, in_dock(P_X, 0.1, 1.0), fs())
+    assert s.phase == ALIGN
+    assert s.update(34.1, in_dock(P_X, 0.1, 1.0), fs(holding=True, hold_since=19.0)).phase == SEARCH
+    assert s.take_reset_request()
+    s.update(35.0, boat, fs())
+    out = s.update(51.0, boat, fs(holding=True, hold_since=35.5, hold_reason="jump"))
+    assert out.phase == ABORTED and "on hold" in out.reason
+    # start() begins a fresh count.
+    assert s.start(60.0) and s.update(60.1, boat, fs()).phase == APPROACH
+    assert s.update(76.0, boat, fs(holding=True, hold_since=60.5)).phase == SEARCH
+
+
+def test_a_long_hold_past_the_commit_line_aborts():
+    s = started()
+    t = to_final(s)
+    s.update(t + 0.1, in_dock(-1.8, 0.0, 0.0), fs())  # past the commit line (frozen normally; not here)
+    out = s.update(t + 20.0, in_dock(-1.8, 0.0, 0.0), fs(holding=True, hold_since=t + 1.0))
+    assert out.phase == ABORTED and not s.take_reset_request()
+
+
+def test_align_turns_the_short_way_and_reapproaches_when_aligned_off_the_axis():
+    s = started()
+    s.update(0.0, in_dock(-8.0, 0.0, 0.0), fs())
+    # Coasted 0.3 m past P, heading 100 deg off: the goal is where the boat is, so the controller
+    # turns in place instead of turning round toward P behind it.
+    out = s.update(0.1, in_dock(P_X + 0.3, -0.1, math.radians(100)), fs())
+    assert out.phase == ALIGN and out.distance_error == pytest.approx(0.0, abs=1e-9)
+    assert out.heading_error == pytest.approx(math.radians(-100))
+    out = s.update(0.2, in_dock(P_X + 0.35, -0.2, math.radians(40)), fs())
+    assert out.phase == ALIGN and local(out.goal) == pytest.approx((P_X + 0.35, -0.2, 0.0), abs=1e-9)
+    # The wind drifted it 0.45 m off the axis while it turned: aligned, but back to P.
+    out = s.update(0.3, in_dock(P_X + 0.2, -0.45, math.radians(5)), fs())
+    assert out.phase == APPROACH and "off the axis" in out.reason
+    assert local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)
 
 
 def test_search_and_docking_timeouts_and_lost_belief():
@@ -258,7 +313,8 @@ def test_only_allowed_transitions_exist():
     assert set(forward) <= ALLOWED_TRANSITIONS
     for a, b in ALLOWED_TRANSITIONS:
         assert b == ABORTED or b == a + 1 or (a, b) in {(ALIGN, APPROACH), (FINAL, APPROACH), (DOCKED, SEARCH),
-                                                        (ABORTED, SEARCH)}
+                                                        (ABORTED, SEARCH), (APPROACH, SEARCH), (ALIGN, SEARCH),
+                                                        (FINAL, SEARCH)}
 
 
 def test_supervisor_configuration_is_checked():

@@ -122,6 +122,10 @@ class PbvsNode:
         with self.lock:
             fs = self.filter.state(t)
             out = self.supervisor.update(t, world_T_base, fs)
+            if self.supervisor.take_reset_request():
+                self.filter.reset()
+                fs = self.filter.state(t)
+                rospy.logwarn("pbvs: %s", out.reason)
             if self.supervisor.freeze_belief != fs.frozen and self.cfg.filter.mode == "every_frame":
                 self.filter.set_frozen(self.supervisor.freeze_belief, t)
                 rospy.loginfo("pbvs: dock belief %s", "frozen for the final approach" if

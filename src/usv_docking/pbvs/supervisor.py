@@ -20,10 +20,15 @@ x = -0.75, see :mod:`usv_docking.pbvs.success`):
 * APPROACH: the pre-dock point P = D * (-(0.75 + predock_distance), 0, 0) with
   D's yaw: on the dock's axis, outside the opening, facing in. The controller
   turns toward P and drives there; the goal yaw only matters on arrival.
-* ALIGN (within ``predock_radius`` of P): the same goal, now within the
-  controller's arrival radius, so it turns in place onto the axis. Done when
-  the heading error is below ``align_heading_tol`` and the boat is within
-  ``align_lateral_tol`` of the axis.
+* ALIGN (within ``predock_radius`` of P): the goal is the boat's own position
+  with D's yaw, so the controller is always inside its arrival radius and turns
+  in place, the short way, onto the axis. (Handing it P itself, 0.2-0.4 m
+  away, made it chase P's bearing: a boat that had coasted past P turned
+  round towards it, up to 180 degrees, with the dock out of the camera's view
+  for tens of seconds.) Done when the heading error is below
+  ``align_heading_tol`` and the boat is within ``align_lateral_tol`` of the
+  axis; aligned in heading but further off the axis (the wind drifted it
+  while it turned), it approaches P again.
 * FINAL: a carrot on the axis, ``final_lookahead`` ahead of the boat's
   projection onto it, saturating at D * (``final_goal_inset``, 0, 0). Chasing
   a point on the axis ahead of it makes the boat converge onto the axis
@@ -54,6 +59,14 @@ x = -0.75, see :mod:`usv_docking.pbvs.success`):
   the boat's own pose instead.
 * ABORTED: no goal; ``reason`` says why.
 
+A filter hold longer than ``hold_abort_timeout`` in APPROACH, ALIGN or FINAL
+before the commit line (the dock out of view, estimates disagreeing with the
+belief) does not abort at once: the supervisor asks the caller to forget the
+belief (:meth:`DockingSupervisor.take_reset_request`, pbvs_node then calls
+``DockFilter.reset``) and SEARCHes again, turning in place until consistent
+estimates re-initialise the belief; after ``hold_research_max`` such
+re-searches it aborts.
+
 Why it is shaped like this (the underactuated hull; the paper's two failures
 began with a large heading error near the dock): the boat is never asked to
 move sideways. Every goal is reached by turning, then driving forward. The
@@ -68,8 +81,10 @@ blocks. Past the commit line it can no longer turn safely and is committed.
 
 Transitions (anything else raises :class:`SupervisorError`, an internal bug):
 IDLE -> SEARCH -> APPROACH -> ALIGN -> FINAL -> DOCKED in order; fall-backs
-ALIGN -> APPROACH (drifted beyond ``realign_radius`` from P) and FINAL ->
-APPROACH (misaligned before the commit line); any -> ABORTED
+ALIGN -> APPROACH (drifted beyond ``realign_radius`` from P, or aligned but
+beyond ``align_lateral_tol`` off the axis) and FINAL -> APPROACH (misaligned
+before the commit line); APPROACH / ALIGN / FINAL -> SEARCH (a long filter
+hold, see above); any -> ABORTED
 (:meth:`~DockingSupervisor.abort`, the filter holding longer than
 ``hold_abort_timeout``, ``search_timeout``, ``docking_timeout``, the belief
 lost); ABORTED / DOCKED -> SEARCH on :meth:`~DockingSupervisor.start`.
@@ -129,7 +144,8 @@ PHASE_NAMES: Dict[int, str] = {
 #: Every transition the supervisor may make (from, to).
 ALLOWED_TRANSITIONS = frozenset(
     [(IDLE, SEARCH), (SEARCH, APPROACH), (APPROACH, ALIGN), (ALIGN, FINAL), (FINAL, DOCKED),
-     (ALIGN, APPROACH), (FINAL, APPROACH), (DOCKED, SEARCH), (ABORTED, SEARCH)]
+     (ALIGN, APPROACH), (FINAL, APPROACH), (DOCKED, SEARCH), (ABORTED, SEARCH),
+     (APPROACH, SEARCH), (ALIGN, SEARCH), (FINAL, SEARCH)]
     + [(p, ABORTED) for p in PHASE_NAMES if p != ABORTED]
 )
 
@@ -183,8 +199,11 @@ class SupervisorConfig:
     search_yaw_step: float = config_param(0.5, "rad", "SEARCH goal yaw this far ahead of the boat's (CCW)", -math.pi,
                                     math.pi)
     search_timeout: float = config_param(120.0, "s", "ABORTED if SEARCH finds no dock this long (0: never)", 0.0, 1e5)
-    hold_abort_timeout: float = config_param(15.0, "s", "ABORTED if the filter holds this long while docking", 0.0,
-                                       1e5, lo_open=True)
+    hold_abort_timeout: float = config_param(15.0, "s", "a filter hold this long while docking: forget the belief "
+                                             "and SEARCH again (ABORTED past the commit line or after "
+                                             "hold_research_max re-searches)", 0.0, 1e5, lo_open=True)
+    hold_research_max: int = config_param(3, "-", "re-searches after long holds before ABORTED (0: abort at once)",
+                                          0, 1000)
     docking_timeout: float = config_param(300.0, "s", "ABORTED if not DOCKED this long after start (0: never)", 0.0,
                                     1e5)
 
@@ -334,9 +353,12 @@ class DockingSupervisor:
         self._goal: Optional[Pose2D] = None
         self._cross_track_integral = 0.0  # [m]: ki * integral of the cross-track error in FINAL
         self._t_last: Optional[float] = None  # the previous update's time
+        self._last_b: Optional[Pose2D] = None  # the boat in D at the previous update
         #: True in the last ``final_freeze_distance`` of FINAL and in DOCKED: the caller freezes
         #: the dock filter (``DockFilter.set_frozen``), see docs/pbvs.md.
         self.freeze_belief = False
+        self._reset_requested = False  # the caller must forget the dock belief (a re-search)
+        self._researches = 0  # re-searches after long holds since start
 
     @classmethod
     def from_params(cls, supervisor: Optional[Mapping[str, Any]] = None,
@@ -353,7 +375,17 @@ class DockingSupervisor:
             return False
         self._goto(t, SEARCH, "started: searching for the dock")
         self._t_start = t
+        self._researches = 0
+        self._reset_requested = False
         return True
+
+    def take_reset_request(self) -> bool:
+        """True once after a re-search began: the caller must now ``reset()`` the dock filter.
+
+        Until it is taken, SEARCH treats the (old) belief as absent.
+        """
+        requested, self._reset_requested = self._reset_requested, False
+        return requested
 
     def abort(self, t: float, reason: str) -> bool:
         """Stop docking now (any phase -> ABORTED, e.g. the abort service or an estop). False if already so."""
@@ -381,10 +413,13 @@ class DockingSupervisor:
         dt = 0.0 if self._t_last is None else min(max(t - self._t_last, 0.0), 0.5)
         self._t_last = t
         self._check_aborts(t, filter_state, belief)
+        if self._reset_requested and self.phase == SEARCH:
+            belief = None  # the caller has not forgotten the old belief yet
 
         d_T_b = None
         if belief is not None and world_T_base is not None:
             d_T_b = belief.inverse().compose(world_T_base)
+        self._last_b = d_T_b
 
         if self.phase in (IDLE, ABORTED):
             self._goal = None
@@ -439,8 +474,15 @@ class DockingSupervisor:
         elif belief is None:
             self._goto(t, ABORTED, "aborted: dock belief lost (filter reset?)")
         elif fs.holding and fs.hold_since is not None and t - fs.hold_since > c.hold_abort_timeout:
-            self._goto(t, ABORTED, "aborted: dock estimate on hold for %.1f s (%s)" % (
-                t - fs.hold_since, fs.hold_reason))
+            held = "dock estimate on hold for %.1f s (%s)" % (t - fs.hold_since, fs.hold_reason)
+            committed = (self.phase == FINAL and self._last_b is not None and self._last_b.x >= self.commit_x)
+            if self._researches < c.hold_research_max and not committed:
+                self._researches += 1
+                self._reset_requested = True
+                self._goto(t, SEARCH, "%s: forgetting the dock, searching again (%d of %d)" % (
+                    held, self._researches, c.hold_research_max))
+            else:
+                self._goto(t, ABORTED, "aborted: " + held)
 
     def _search(self, t: float, world_T_base: Pose2D, belief: Optional[Pose2D]) -> None:
         c = self.config
@@ -451,10 +493,12 @@ class DockingSupervisor:
             return
         if c.search_spin:
             self._goal = Pose2D.make(world_T_base.x, world_T_base.y, world_T_base.yaw + c.search_yaw_step)
-            self.reason = "SEARCH: turning in place, waiting for consistent dock estimates"
+            reason = "SEARCH: turning in place, waiting for consistent dock estimates"
         else:
             self._goal = None
-            self.reason = "SEARCH: waiting for consistent dock estimates"
+            reason = "SEARCH: waiting for consistent dock estimates"
+        if self._t_phase != t:  # in the cycle it began, the reason is why (a re-search's hold)
+            self.reason = reason
 
     def _dock_phases(self, t: float, dt: float, belief: Pose2D, world_T_base: Pose2D, b: Pose2D,
                      fs: FilterState) -> None:
@@ -467,20 +511,27 @@ class DockingSupervisor:
         if self.phase == APPROACH:
             if to_p <= c.predock_radius:
                 self._goto(t, ALIGN, "at the pre-dock point (%.2f m): turning onto the dock axis" % to_p)
+                self._goal = Pose2D.make(world_T_base.x, world_T_base.y, belief.yaw)
             else:
                 self.reason = "APPROACH: %.1f m to the pre-dock point" % to_p
-            self._goal = predock
+                self._goal = predock
         elif self.phase == ALIGN:
             if to_p > c.realign_radius:
                 self._goto(t, APPROACH, "drifted %.2f m from the pre-dock point: approaching again" % to_p)
+                self._goal = predock
             elif abs(yaw_err) <= c.align_heading_tol and abs(b.y) <= c.align_lateral_tol:
                 self._goto(t, FINAL, "aligned (heading error %.1f deg, %.2f m off the axis): going in" % (
                     math.degrees(yaw_err), b.y))
                 self._goal = self._carrot(belief, b)
                 return
+            elif abs(yaw_err) <= c.align_heading_tol:
+                self._goto(t, APPROACH, "aligned but %.2f m off the axis: approaching the pre-dock point again"
+                           % b.y)
+                self._goal = predock
             else:
                 self.reason = "ALIGN: heading error %.1f deg, %.2f m off the axis" % (math.degrees(yaw_err), b.y)
-            self._goal = predock
+                # Turn in place, the short way: the boat's own position with D's yaw.
+                self._goal = Pose2D.make(world_T_base.x, world_T_base.y, belief.yaw)
         if self.phase != FINAL:
             return
 

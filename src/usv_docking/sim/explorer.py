@@ -156,6 +156,8 @@ class DockingDriver:
         if t >= self._next_supervisor:  # pbvs_node's 20 Hz
             self._next_supervisor = t + 1.0 / 20.0
             out = self.supervisor.update(t, world_T_base, self.filter.state(t))
+            if self.supervisor.take_reset_request():
+                self.filter.reset()
             self.phase, self._goal = out.phase, out.goal
         goal = None
         if self._goal is not None:
