@@ -54,9 +54,12 @@ $(VENV38)/.stamp: requirements/py38.txt
 	else echo "setup: no python3.8 found: the Python 3.8 check will be skipped"; fi
 	@mkdir -p $(VENV38) && touch $@
 
-# The catkin workspace: build/ws/src/usv_docking -> this checkout.
-$(WS)/.stamp: $(VENV)/.stamp package.xml CMakeLists.txt setup.py $(wildcard msg/*.msg) $(wildcard srv/*.srv) $(wildcard cfg/*.cfg) $(wildcard scripts/*) $(wildcard test/rostest/*.test)
+# The catkin workspace: build/ws/src/usv_docking -> this checkout. cfg/Controller.cfg is
+# generated from cascade.CONTROLLER_PARAMS, so a parameter added there rebuilds it.
+$(WS)/.stamp: $(VENV)/.stamp package.xml CMakeLists.txt setup.py $(wildcard msg/*.msg) $(wildcard srv/*.srv) $(wildcard cfg/*.cfg) src/usv_docking/control/cascade.py $(wildcard scripts/*) $(wildcard test/rostest/*.test)
 	@$(MAKE) --no-print-directory links
+	@# catkin regenerates the dynamic_reconfigure code only when the .cfg itself changes.
+	@touch cfg/Controller.cfg
 	cd $(WS) && PATH=$(SYS_PATH) catkin_make -DPYTHON_EXECUTABLE=$(VENV)/bin/python3 -DCATKIN_ENABLE_TESTING=ON > $(BUILD)/catkin_make.log 2>&1 \
 	  || { tail -40 $(BUILD)/catkin_make.log; exit 1; }
 	@echo "setup: catkin workspace built in $(WS) (log: build/catkin_make.log)"

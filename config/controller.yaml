@@ -66,6 +66,7 @@ pwm_forward_span: 400        # [us] added at effort +1 (1 .. 1000)
 pwm_reverse_span: 400        # [us] removed at effort -1 (1 .. 1000)
 pwm_min: 1100                # [us] CLIP lower bound (800 .. 2200), <= pwm_neutral
 pwm_max: 1900                # [us] CLIP upper bound (800 .. 2200), >= pwm_neutral
+pwm_deadband: 25             # [us] ESC deadband each side of neutral (0 .. 200): a nonzero effort starts at its edge, so small efforts still thrust (0: no compensation); the simulator's ESCs have 25 us (measure the boat's)
 
 # --- MANUAL mode: cmd_vel (teleop_twist_keyboard, joystick), mixed open loop (live) ---
 manual_max_speed: 0.5        # [m/s] cmd_vel linear.x clipped to +- this (0 .. 2)

@@ -93,6 +93,21 @@ supervisor:
   # FINAL and DOCKED hold still (goal = own pose) while this many consecutive
   # estimates are rejected: the belief may be wrong and the blocks are close.
   final_pause_rejections: 3      # [-] 0: never
+  # Stalls on the frozen belief past the commit line: less than stall_progress
+  # along the axis in stall_time. With at most touch_max_to_go left it pushes in
+  # (goal touch_push_distance ahead); no progress in touch_push_time either, the
+  # hull rests on the back wall, and the frozen belief is moved to where that
+  # puts the dock (the NDPE reads a close dock 0.3-0.5 m too far). Further out
+  # it is wedged at the mouth: it backs out astern (goal backout_distance
+  # behind) past the commit line and approaches again, or after
+  # backout_timeout resumes the final approach.
+  stall_time: 3.0                # [s] 0: never
+  stall_progress: 0.03           # [m]
+  touch_max_to_go: 0.6           # [m]
+  touch_push_distance: 0.5       # [m]
+  touch_push_time: 3.0           # [s]
+  backout_distance: 0.15         # [m] < the controller's arrival_radius (0.2 m), so it creeps astern
+  backout_timeout: 15.0          # [s]
   # DOCKED: footprint inside the area with docked_margin to spare and heading
   # error below docked_heading_tol, continuously for docked_dwell.
   docked_margin: 0.0             # [m] the trials' rule (footprint fully inside); in the simulator the bow settles 2 cm off the back wall

@@ -72,6 +72,23 @@ def test_effort_to_pwm_mapping_and_clip():
         effort_to_pwm(math.nan, cfg)
 
 
+def test_deadband_compensation_starts_a_nonzero_effort_at_the_deadband_edge():
+    # ESCs ignore +-25 us around neutral: without compensation an effort of 0.05 (20 us) never
+    # thrusts, which left the simulated boat creeping nowhere against the wind in the dock.
+    cfg = MixerConfig(ALPHA, BETA, pwm_forward_span=400, pwm_reverse_span=300, pwm_deadband=25)
+    assert effort_to_pwm(0.0, cfg) == 1500
+    assert effort_to_pwm(0.05, cfg) == 1500 + 25 + 19  # 25 + 0.05 * 375 = 43.75 -> 44
+    assert effort_to_pwm(-0.05, cfg) == 1500 - 25 - 14  # 25 + 0.05 * 275 = 38.75 -> 39
+    assert effort_to_pwm(1e-9, cfg) == 1525 and effort_to_pwm(-1e-9, cfg) == 1475
+    assert effort_to_pwm(1.0, cfg) == 1900 and effort_to_pwm(-1.0, cfg) == 1200  # full scale unchanged
+    assert pwm_to_effort(1544, cfg) == pytest.approx(19 / 375)
+    assert pwm_to_effort(1520, cfg) == 0.0 and pwm_to_effort(1480, cfg) == 0.0  # inside: no thrust
+    assert pwm_to_effort(1200, cfg) == pytest.approx(-1.0)
+    assert effort_to_pwm(0.05, MixerConfig(ALPHA, BETA)) == 1520  # off by default in the library
+    with pytest.raises(ControlConfigError, match="pwm_deadband"):
+        MixerConfig(ALPHA, BETA, pwm_reverse_span=300, pwm_deadband=300)
+
+
 def test_mixer_hand_values_to_pwm():
     mix = Mixer(MixerConfig(ALPHA, BETA)).mix(0.35, 0.25)
     assert (mix.effort_left, mix.effort_right) == (pytest.approx(0.25), pytest.approx(0.75))

@@ -37,6 +37,7 @@ from usv_docking.pbvs.supervisor import (
     PHASE_NAMES,
     SEARCH,
     DockingSupervisor,
+    sync_filter,
 )
 
 pytestmark = pytest.mark.py38
@@ -172,7 +173,7 @@ def run_trial(seed: int, distance: float, bearing_deg: float, heading_err_deg: f
                 r = filt.update(t, est)
                 if is_outlier:
                     outliers.append((dist, r.outcome))
-                else:
+                elif r.outcome != "ignored":  # the frozen final approach ignores every estimate
                     inliers += 1
             elif rng.rand() < p_garbage:
                 # Out of view the network still answers something.
@@ -184,8 +185,7 @@ def run_trial(seed: int, distance: float, bearing_deg: float, heading_err_deg: f
         if state.belief is not None:
             beliefs.append(state.belief)
         out = sup.update(t, reported, state)
-        if sup.take_reset_request():
-            filt.reset()
+        sync_filter(sup, filt, t)
         if out.phase != phases[-1]:
             phases.append(out.phase)
         if out.phase == APPROACH and approach_t is None:

@@ -355,6 +355,18 @@ def test_configuration_errors_are_clear():
     assert f.config.mode == "first_estimate"
 
 
+def test_only_a_belief_frozen_by_the_caller_can_be_relocated():
+    f, rng, t = initialised_filter()
+    before = f.belief
+    moved = Pose2D.make(before.x + 0.3, before.y, before.yaw)
+    assert not f.relocate(moved, "touch") and f.belief == before  # live: the estimates rule
+    f.set_frozen(True, t)
+    assert f.relocate(moved, "touching the back wall")
+    s = f.state(t)
+    assert s.belief == pytest.approx(moved) and s.frozen and "relocated: touching" in s.last_reason
+    assert DockFilter().relocate(moved, "x") is False  # nothing to move before initialisation
+
+
 def test_frozen_by_the_caller_ignores_estimates_and_never_goes_stale():
     f, rng, t = initialised_filter()
     before = f.belief

@@ -24,6 +24,7 @@ from usv_docking.pbvs.success import (
     hull_corners,
     hull_wall_contact,
     inside_docking_area,
+    forward_extent,
     lateral_half_extent,
     polygons_overlap,
     turning_radius,
@@ -90,6 +91,12 @@ def test_area_margin_yawed_by_hand():
     assert lateral_half_extent(0.0) == pytest.approx(0.39)
     assert lateral_half_extent(math.pi / 2) == pytest.approx(0.55)
     assert turning_radius() == pytest.approx(math.hypot(0.55, 0.39))
+    # Forward along the axis: the same 0.650 m at 20 deg, either sign; the half-diagonal at its angle.
+    assert forward_extent(yaw) == pytest.approx(along) and forward_extent(-yaw) == pytest.approx(along)
+    assert forward_extent(0.0) == pytest.approx(0.55)
+    assert forward_extent(math.atan2(0.39, 0.55)) == pytest.approx(turning_radius())
+    assert forward_extent(math.pi) == pytest.approx(0.55)  # facing out: the stern leads
+    assert forward_extent(0.0, HullGeometry(1.1, 0.78, 0.1)) == pytest.approx(0.65)
 
 
 def test_docking_errors_by_hand():

@@ -19,6 +19,7 @@ from usv_docking.pbvs.dock_filter import (
     PbvsConfigError,
     describe_config,
 )
+from usv_docking.pbvs.success import forward_extent
 from usv_docking.pbvs.supervisor import (
     ABORTED,
     ALIGN,
@@ -422,3 +423,81 @@ def test_rejections_left_over_from_before_the_freeze_do_not_pause_the_frozen_fin
         out = s.update(t + 0.3 + 0.1 * k, in_dock(-0.1, 0.1, 0.0), f.state(1.0 + 0.1 * k))
     assert out.phase == DOCKED
     assert local(out.goal) == pytest.approx((s.config.final_goal_inset, 0.1, 0.0), abs=1e-9)
+
+
+def stall(s, t0, boat, seconds, step=0.1):
+    """Hold the boat still for ``seconds``; the last Output."""
+    out = None
+    for k in range(int(round(seconds / step)) + 1):
+        out = s.update(t0 + step * k, boat, fs())
+    return out
+
+
+def test_a_hull_stalled_just_short_of_the_goal_pushes_then_takes_the_back_wall_as_touched():
+    # NDPE trials ended resting on the back wall 35 deg off, believing 0.3 m to go (a frozen belief
+    # read too far): the hull could not turn, and the supervisor kept asking for those 0.3 m.
+    s = started()
+    t = to_final(s)
+    yaw = math.radians(35.0)
+    boat = in_dock(-0.3, 0.05, yaw)
+    s.update(t + 0.1, boat, fs())
+    assert s.freeze_belief
+    out = stall(s, t + 0.2, boat, 2.5)
+    assert "pushing" not in out.reason  # 2.5 s still is not a stall yet
+    out = stall(s, t + 2.8, boat, 0.5)
+    assert "no progress" in out.reason and "pushing in" in out.reason
+    assert local(out.goal) == pytest.approx((-0.3 + 0.5, 0.05, 0.0), abs=1e-9)
+    assert s.take_relocation() is None
+    reasons = [s.update(t + 3.1 + 0.1 * k, boat, fs()).reason for k in range(40)]
+    touched = [k for k, r in enumerate(reasons) if "touching the back wall" in r]
+    assert len(touched) == 1 and s.touches == 1
+    assert all("pushing in" in r for r in reasons[:touched[0]])  # 3 s of pushing first
+    assert 2.5 <= 0.1 * touched[0] <= 3.5
+    new_dock = s.take_relocation()
+    assert s.take_relocation() is None
+    x_touch = 0.75 - forward_extent(yaw)
+    moved = new_dock.inverse().compose(boat)
+    assert moved == pytest.approx((x_touch, 0.05, yaw), abs=1e-9)
+    assert new_dock.yaw == pytest.approx(DOCK.yaw)
+    # With the belief moved, the boat is past the final goal: the goal is behind it, close enough
+    # that the controller creeps astern and turns.
+    out = s.update(t + 7.2, boat, fs(belief=new_dock, frozen=True))
+    assert out.phase == FINAL and out.distance_error < 0.2
+
+
+def test_a_push_that_moves_the_boat_was_no_touch():
+    s = started()
+    t = to_final(s)
+    boat = in_dock(-0.3, 0.0, math.radians(25.0))
+    s.update(t + 0.1, boat, fs())
+    out = stall(s, t + 0.2, boat, 3.1)
+    assert "pushing in" in out.reason
+    out = s.update(t + 4.0, in_dock(-0.25, 0.0, math.radians(25.0)), fs())  # it moved 5 cm
+    assert "pushing" not in out.reason and s.take_relocation() is None and s.touches == 0
+
+
+def test_a_hull_wedged_at_the_mouth_backs_out_and_approaches_again():
+    s = started()
+    t = to_final(s)
+    boat = in_dock(-1.3, 0.25, math.radians(-35.0))
+    s.update(t + 0.1, in_dock(-2.4, 0.0, 0.0), fs())
+    assert s.freeze_belief
+    out = stall(s, t + 0.2, boat, 3.1)
+    assert out.phase == FINAL and "backing out" in out.reason
+    # Astern along its own heading, inside the controller's arrival radius.
+    assert boat.inverse().compose(out.goal) == pytest.approx((-0.15, 0.0, 0.0), abs=1e-9)
+    out = s.update(t + 5.0, in_dock(-1.8, 0.3, math.radians(-35.0)), fs())
+    assert out.phase == FINAL and "backing out" in out.reason
+    out = s.update(t + 9.0, in_dock(-2.1, 0.3, math.radians(-35.0)), fs())
+    assert out.phase == APPROACH and "backed out" in out.reason and not s.freeze_belief
+    assert local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)
+
+
+def test_a_back_out_that_cannot_clear_the_mouth_gives_up_and_resumes():
+    s = started()
+    t = to_final(s)
+    boat = in_dock(-1.3, 0.25, math.radians(-35.0))
+    s.update(t + 0.1, boat, fs())
+    assert "backing out" in stall(s, t + 0.2, boat, 3.1).reason
+    out = stall(s, t + 3.4, boat, 15.2)
+    assert out.phase == FINAL and "backing out" not in out.reason and "to go" in out.reason

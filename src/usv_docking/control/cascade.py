@@ -172,6 +172,8 @@ CONTROLLER_PARAMS.update({
     "pwm_reverse_span": _i(400, 1, 1000, "us", "pulse width removed at full reverse effort"),
     "pwm_min": _i(1100, 800, 2200, "us", "CLIP lower bound on the pulse width"),
     "pwm_max": _i(1900, 800, 2200, "us", "CLIP upper bound on the pulse width"),
+    "pwm_deadband": _i(25, 0, 200, "us", "ESC deadband each side of neutral: a nonzero effort starts at its edge "
+                       "(0: no compensation)"),
     "saturation_policy": ParamSpec("preserve_yaw", None, None, "-", "what gives when efforts exceed +-1",
                                    True, SATURATION_POLICIES),
     "manual_max_speed": _f(0.5, 0.0, 2.0, "m/s", "MANUAL: cmd_vel linear.x is clipped to +- this"),
@@ -243,6 +245,7 @@ class ControllerConfig:
     pwm_reverse_span: int
     pwm_min: int
     pwm_max: int
+    pwm_deadband: int
     saturation_policy: str
     manual_max_speed: float
     manual_max_yaw_rate: float
@@ -287,7 +290,8 @@ class ControllerConfig:
         """The mixer part of the configuration."""
         return MixerConfig(alpha=self.alpha, beta=self.beta, pwm_neutral=self.pwm_neutral,
                            pwm_forward_span=self.pwm_forward_span, pwm_reverse_span=self.pwm_reverse_span,
-                           pwm_min=self.pwm_min, pwm_max=self.pwm_max, saturation=self.saturation_policy)
+                           pwm_min=self.pwm_min, pwm_max=self.pwm_max, saturation=self.saturation_policy,
+                           pwm_deadband=self.pwm_deadband)
 
 
 # -- inputs and outputs ----------------------------------------------------------

@@ -17,7 +17,12 @@ A positive omega (turn left) needs the right thruster to push harder.
 
 Efforts map to ESC pulse widths around a neutral PWM with separate forward
 and reverse spans (many ESCs are asymmetric), and the result is clipped to
-[pwm_min, pwm_max] (the paper's CLIP) as the last line of defence.
+[pwm_min, pwm_max] (the paper's CLIP) as the last line of defence. ESCs do
+nothing within a deadband around neutral (typically +-25 us): with
+``pwm_deadband`` set, a nonzero effort starts at the deadband's edge, so the
+thrust stays proportional to the effort down to zero. Without it, the slow
+creep of the last decimetres (efforts of a few percent) produced no thrust at
+all, and the wind held the boat short of the dock.
 
 Saturation: when the demanded (v, omega) needs an effort beyond +-1, one of
 :data:`SATURATION_POLICIES` decides what gives:
@@ -125,6 +130,8 @@ class MixerConfig:
         pwm_reverse_span: pulse width removed at effort -1 [us].
         pwm_min, pwm_max: the CLIP range [us]; neutral must lie inside.
         saturation: one of :data:`SATURATION_POLICIES`.
+        pwm_deadband: the ESCs' deadband [us] each side of neutral; a nonzero effort e maps to
+            neutral +- (pwm_deadband + |e| (span - pwm_deadband)). 0: no compensation.
     """
 
     alpha: float
@@ -135,6 +142,7 @@ class MixerConfig:
     pwm_min: int = 1100
     pwm_max: int = 1900
     saturation: str = "preserve_yaw"
+    pwm_deadband: int = 0
 
     def __post_init__(self) -> None:
         _check_coefficients(self.alpha, self.beta)
@@ -147,6 +155,8 @@ class MixerConfig:
         if self.pwm_forward_span <= 0 or self.pwm_reverse_span <= 0:
             raise ControlConfigError("PWM spans must be > 0, got forward %r reverse %r"
                                      % (self.pwm_forward_span, self.pwm_reverse_span))
+        if not 0 <= self.pwm_deadband < min(self.pwm_forward_span, self.pwm_reverse_span):
+            raise ControlConfigError("need 0 <= pwm_deadband < both PWM spans, got %r" % (self.pwm_deadband,))
         if self.saturation not in SATURATION_POLICIES:
             raise ControlConfigError("unknown saturation policy %r (one of %s)"
                                      % (self.saturation, SATURATION_POLICIES))
@@ -160,7 +170,9 @@ def effort_to_pwm(effort: float, config: MixerConfig) -> int:
     if not math.isfinite(effort):
         raise ControlInputError("effort is not finite: %r" % (effort,))
     e = _clamp(effort, -1.0, 1.0)
-    offset = e * (config.pwm_forward_span if e >= 0.0 else config.pwm_reverse_span)
+    span = config.pwm_forward_span if e >= 0.0 else config.pwm_reverse_span
+    db = config.pwm_deadband
+    offset = math.copysign(db + abs(e) * (span - db), e) if e != 0.0 else 0.0
     # Round half away from zero: symmetric for +e and -e (round() would be banker's).
     pwm = config.pwm_neutral + int(math.copysign(math.floor(abs(offset) + 0.5), offset))
     return int(_clamp(pwm, config.pwm_min, config.pwm_max))
@@ -171,7 +183,11 @@ def pwm_to_effort(pwm: float, config: MixerConfig) -> float:
     if not math.isfinite(pwm):
         raise ControlInputError("pwm is not finite: %r" % (pwm,))
     offset = pwm - config.pwm_neutral
-    e = offset / (config.pwm_forward_span if offset >= 0 else config.pwm_reverse_span)
+    span = config.pwm_forward_span if offset >= 0 else config.pwm_reverse_span
+    db = config.pwm_deadband
+    if abs(offset) <= db:
+        return 0.0
+    e = math.copysign((abs(offset) - db) / (span - db), offset)
     return _clamp(e, -1.0, 1.0)
 
 

@@ -40,7 +40,7 @@ from usv_docking.geometry import GeometryError, Pose2D, quaternion_from_yaw, tra
 from usv_docking.msg import DockingState, DockPoseEstimate
 from usv_docking.nodes.common import TF_ERRORS, param, run_node
 from usv_docking.pbvs.dock_filter import DockFilter, estimate_from_msg
-from usv_docking.pbvs.supervisor import PHASE_NAMES, DockingSupervisor, load_pbvs_config
+from usv_docking.pbvs.supervisor import PHASE_NAMES, DockingSupervisor, load_pbvs_config, sync_filter
 
 
 def pose_msg(pose: Pose2D, frame: str, stamp) -> PoseStamped:
@@ -122,14 +122,11 @@ class PbvsNode:
         with self.lock:
             fs = self.filter.state(t)
             out = self.supervisor.update(t, world_T_base, fs)
-            if self.supervisor.take_reset_request():
-                self.filter.reset()
+            done = sync_filter(self.supervisor, self.filter, t)
+            if done:
                 fs = self.filter.state(t)
-                rospy.logwarn("pbvs: %s", out.reason)
-            if self.supervisor.freeze_belief != fs.frozen and self.cfg.filter.mode == "every_frame":
-                self.filter.set_frozen(self.supervisor.freeze_belief, t)
-                rospy.loginfo("pbvs: dock belief %s", "frozen for the final approach" if
-                              self.supervisor.freeze_belief else "thawed")
+        for what in done:
+            rospy.loginfo("pbvs: %s", what)
         now = rospy.Time.now()
         if out.phase != self.last_phase:
             rospy.loginfo("pbvs: phase %s: %s", PHASE_NAMES[out.phase], out.reason)

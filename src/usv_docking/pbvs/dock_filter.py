@@ -442,6 +442,20 @@ class DockFilter:
             self._reject_hold_reason = ""
         self._frozen_by_caller = frozen
 
+    def relocate(self, belief: Pose2D, reason: str) -> bool:
+        """Move a belief that the caller froze (:meth:`set_frozen`) to ``belief`` (W_T_D).
+
+        The supervisor's touch re-localisation: a hull that cannot advance in the
+        last decimetres rests against the back wall, which says where the dock is
+        better than the close-range estimates the freeze ignores. False (and
+        nothing changes) unless frozen by the caller; the covariance is kept.
+        """
+        if not self._frozen_by_caller or self._mu is None:
+            return False
+        self._mu = np.array([belief.x, belief.y, belief.yaw], dtype=float)
+        self.last_reason = "relocated: %s" % (reason,)
+        return True
+
     def state(self, t: float) -> FilterState:
         """Snapshot at time ``t`` [s]: belief, hold flag (staleness is judged against ``t``), counters."""
         frozen = self.initialised and (self.config.mode == "first_estimate" or self._frozen_by_caller)

@@ -51,6 +51,7 @@ __all__ = [
     "area_margin",
     "inside_docking_area",
     "lateral_half_extent",
+    "forward_extent",
     "turning_radius",
     "docking_errors",
     "docking_success",
@@ -201,6 +202,18 @@ def lateral_half_extent(yaw: float, hull: HullGeometry = DEFAULT_HULL) -> float:
     around the footprint's centre, not around base_link.
     """
     return 0.5 * (hull.length * abs(math.sin(yaw)) + hull.width * abs(math.cos(yaw)))
+
+
+def forward_extent(yaw: float, hull: HullGeometry = DEFAULT_HULL) -> float:
+    """How far [m] the hull reaches ahead of base_link along the dock axis when yawed ``yaw`` [rad] to it.
+
+    The largest x of the footprint's corners: 0.55 m aligned, 0.674 m (the
+    half-diagonal) at 35 degrees. A hull resting against the back wall
+    (x = area_length / 2 in D) has base_link at x = area_length / 2 minus this.
+    """
+    c, s = math.cos(yaw), math.sin(yaw)
+    return max(c * (hull.center_x + sx * 0.5 * hull.length) - s * sy * 0.5 * hull.width
+               for sx in (-1.0, 1.0) for sy in (-1.0, 1.0))
 
 
 def turning_radius(hull: HullGeometry = DEFAULT_HULL) -> float:

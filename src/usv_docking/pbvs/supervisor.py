@@ -95,14 +95,22 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
-from typing import Any, Deque, Dict, Mapping, NamedTuple, Optional
+from typing import Any, Deque, Dict, List, Mapping, NamedTuple, Optional
 
 from usv_docking.geometry import Pose2D, wrap_angle
-from usv_docking.pbvs.dock_filter import FilterConfig, FilterState, PbvsConfigError, config_from_mapping, config_param
+from usv_docking.pbvs.dock_filter import (
+    DockFilter,
+    FilterConfig,
+    FilterState,
+    PbvsConfigError,
+    config_from_mapping,
+    config_param,
+)
 from usv_docking.pbvs.success import (
     DockGeometry,
     HullGeometry,
     area_margin,
+    forward_extent,
     turning_radius,
 )
 
@@ -125,6 +133,7 @@ __all__ = [
     "Output",
     "Transition",
     "DockingSupervisor",
+    "sync_filter",
 ]
 
 # Values of msg/DockingState.msg PHASE_*.
@@ -191,6 +200,24 @@ class SupervisorConfig:
     final_freeze_distance: float = config_param(
         2.5, "m", "in FINAL and DOCKED, within this of D the dock belief is frozen (freeze_belief): the last "
         "metres run on VIO, which drifts centimetres over them, not on close-up estimates (0: never)", 0.0, 20.0)
+    stall_time: float = config_param(
+        3.0, "s", "in the frozen final approach past the commit line, the boat making less than stall_progress along "
+        "the axis for this long is stalled: pushed in (touch), or backed out (0: never)", 0.0, 60.0)
+    stall_progress: float = config_param(0.03, "m", "progress along the dock axis below which the boat is stalled",
+                                         0.0, 1.0, lo_open=True)
+    touch_max_to_go: float = config_param(
+        0.6, "m", "stalled with at most this left to the final goal: push in; still stalled after touch_push_time, "
+        "the hull rests on the back wall, and the frozen belief is moved so that it does", 0.0, 2.0)
+    touch_push_distance: float = config_param(0.5, "m", "the push's goal this far ahead of the boat along the axis",
+                                              0.0, 2.0, lo_open=True)
+    touch_push_time: float = config_param(3.0, "s", "a push that makes no progress this long is a touch", 0.0, 60.0,
+                                          lo_open=True)
+    backout_distance: float = config_param(
+        0.15, "m", "stalled further out than touch_max_to_go (wedged at the mouth): back out astern along the "
+        "boat's heading, goal this far behind it, to clear the commit line, then approach again", 0.0, 1.0,
+        lo_open=True)
+    backout_timeout: float = config_param(15.0, "s", "a back-out that has not cleared the commit line this long "
+                                          "gives up and resumes the final approach", 0.0, 120.0, lo_open=True)
     docked_margin: float = config_param(0.0, "m", "DOCKED needs the footprint this far inside the area", 0.0, 0.5)
     docked_heading_tol: float = config_param(0.26, "rad", "DOCKED needs the heading error below this (15 deg)", 0.0,
                                        math.pi, lo_open=True)
@@ -358,6 +385,12 @@ class DockingSupervisor:
         #: the dock filter (``DockFilter.set_frozen``), see docs/pbvs.md.
         self.freeze_belief = False
         self._reset_requested = False  # the caller must forget the dock belief (a re-search)
+        self._relocation: Optional[Pose2D] = None  # a new W_T_D for the frozen belief (a touch)
+        self._progress: Deque[Any] = collections.deque()  # (t, x in D) in FINAL, for stall detection
+        self._push: Optional[Any] = None  # (t, x in D) when a push began
+        self._backout_since: Optional[float] = None
+        #: Touch re-localisations since construction (a statistic for trials and tests).
+        self.touches = 0
         self._researches = 0  # re-searches after long holds since start
 
     @classmethod
@@ -378,6 +411,11 @@ class DockingSupervisor:
         self._researches = 0
         self._reset_requested = False
         return True
+
+    def take_relocation(self) -> Optional[Pose2D]:
+        """Once after a touch: the W_T_D the caller moves its frozen belief to (``DockFilter.relocate``)."""
+        pose, self._relocation = self._relocation, None
+        return pose
 
     def take_reset_request(self) -> bool:
         """True once after a re-search began: the caller must now ``reset()`` the dock filter.
@@ -458,6 +496,9 @@ class DockingSupervisor:
         self._misaligned_since = None
         self._docked_since = None
         self._cross_track_integral = 0.0
+        self._progress.clear()
+        self._push = None
+        self._backout_since = None
         if phase == ABORTED:
             self._goal = None
 
@@ -560,6 +601,22 @@ class DockingSupervisor:
         else:
             self._misaligned_since = None
 
+        if self._backout_since is not None:
+            if b.x < self.commit_x:
+                self._goto(t, APPROACH, "backed out of the mouth (%.2f m off the axis, heading error %.0f deg): "
+                           "approaching the pre-dock point again" % (b.y, math.degrees(yaw_err)))
+                self._goal = predock
+                return
+            if t - self._backout_since <= c.backout_timeout:
+                # Astern along the hull's own heading: inside the controller's arrival radius, so it
+                # creeps back (max_reverse_speed) holding its yaw.
+                self._goal = world_T_base.compose(Pose2D(-c.backout_distance, 0.0, 0.0))
+                self.reason = "FINAL: wedged at the mouth, backing out (%.2f m to the commit line)" % (
+                    b.x - self.commit_x)
+                return
+            self._backout_since = None
+            self._progress.clear()
+
         final_x = c.final_goal_inset
         margin = area_margin(b, Pose2D.identity(), geo.hull, geo.dock)
         if margin >= c.docked_margin and abs(yaw_err) <= c.docked_heading_tol:
@@ -573,9 +630,69 @@ class DockingSupervisor:
         else:
             self._docked_since = None
 
+        if self._docked_since is None and self._stall(t, belief, world_T_base, b, final_x - b.x):
+            return
         self._goal = self._carrot(belief, b)
         self.reason = "FINAL: %.2f m to go, %.2f m off the axis, heading error %.1f deg%s" % (
             final_x - b.x, b.y, math.degrees(yaw_err), " (committed)" if b.x >= self.commit_x else "")
+
+    def _stall(self, t: float, belief: Pose2D, world_T_base: Pose2D, b: Pose2D, to_go: float) -> bool:
+        """FINAL past the commit line on a frozen belief: push, touch or back out. True if it set the goal.
+
+        The frozen belief can be a few decimetres off along the axis (the NDPE
+        reads a close dock too far): the boat then rests against the back wall
+        believing it has 0.3 m to go, pushes on, and cannot turn. Stalled with
+        little to go, it pushes (a goal ``touch_push_distance`` ahead); if even
+        that makes no progress, the hull touches the back wall, and the belief
+        is moved to where the dock must be for that. Stalled further out, it is
+        wedged at the mouth: back out.
+        """
+        c, geo = self.config, self.geometry
+        if not (self.freeze_belief and c.stall_time > 0 and b.x >= self.commit_x):
+            self._progress.clear()
+            self._push = None
+            return False
+        if self._push is not None:
+            t0, x0 = self._push
+            if b.x - x0 >= c.stall_progress:  # moving again: it was not touching
+                self._push = None
+                self._progress.clear()
+                return False
+            if t - t0 < c.touch_push_time:
+                self._goal = belief.compose(Pose2D(b.x + c.touch_push_distance, b.y, 0.0))
+                self.reason = "FINAL: no progress for %.1f s with %.2f m to go: pushing in" % (
+                    c.stall_time, to_go)
+                return True
+            self._push = None
+            self._progress.clear()
+            x_touch = 0.5 * geo.area_length - forward_extent(b.yaw, geo.hull)
+            if x_touch <= b.x:
+                return False
+            # The boat in D is (x_touch, b.y, b.yaw): W_T_D = W_T_B * (D_T_B)^-1, D's yaw unchanged.
+            self._relocation = world_T_base.compose(Pose2D.make(x_touch, b.y, b.yaw).inverse())
+            self.touches += 1
+            self._goal = self._carrot(belief, b)  # the moved belief takes over from the next cycle
+            self.reason = "FINAL: touching the back wall: dock belief moved %.2f m along its axis" % (x_touch - b.x)
+            return True
+        self._progress.append((t, b.x))
+        while self._progress and t - self._progress[0][0] > c.stall_time:
+            self._progress.popleft()
+        if not self._progress or t - self._progress[0][0] < c.stall_time - 0.25:
+            return False  # not watched long enough yet
+        xs = [x for _, x in self._progress]
+        if max(xs) - min(xs) >= c.stall_progress:
+            return False
+        self._progress.clear()
+        if to_go <= c.touch_max_to_go:
+            self._push = (t, b.x)
+            self._goal = belief.compose(Pose2D(b.x + c.touch_push_distance, b.y, 0.0))
+            self.reason = "FINAL: no progress for %.1f s with %.2f m to go: pushing in" % (c.stall_time, to_go)
+        else:
+            self._backout_since = t
+            self._goal = world_T_base.compose(Pose2D(-c.backout_distance, 0.0, 0.0))
+            self.reason = "FINAL: no progress for %.1f s with %.2f m to go: wedged at the mouth, backing out" % (
+                c.stall_time, to_go)
+        return True
 
     def _docked_goal(self, belief: Pose2D, world_T_base: Pose2D, fs: FilterState) -> None:
         c = self.config
@@ -608,3 +725,26 @@ class DockingSupervisor:
         near = min(1.0, max(0.0, 1.0 - (carrot_x - b.x) / lookahead))
         carrot_y = near * b.y + (1.0 - near) * aim_y
         return belief.compose(Pose2D(carrot_x, carrot_y, 0.0))
+
+
+def sync_filter(supervisor: DockingSupervisor, dock_filter: DockFilter, t: float) -> List[str]:
+    """After ``supervisor.update``: carry out what it asks of the dock filter; what was done, for the log.
+
+    A re-search forgets the belief (``reset``); ``freeze_belief`` freezes or
+    thaws it (``set_frozen``, only in ``every_frame`` mode: in
+    ``first_estimate`` mode the belief never moves anyway); a touch moves the
+    frozen belief (``relocate``). pbvs_node, the simulated docking driver and
+    the closed-loop tests all go through here, so they behave the same.
+    """
+    done = []
+    if supervisor.take_reset_request():
+        dock_filter.reset()
+        done.append("dock belief forgotten: %s" % supervisor.reason)
+    frozen = dock_filter.state(t).frozen
+    if dock_filter.config.mode == "every_frame" and supervisor.freeze_belief != frozen:
+        dock_filter.set_frozen(supervisor.freeze_belief, t)
+        done.append("dock belief %s" % ("frozen for the final approach" if supervisor.freeze_belief else "thawed"))
+    pose = supervisor.take_relocation()
+    if pose is not None and dock_filter.relocate(pose, supervisor.reason):
+        done.append("dock belief relocated: %s" % supervisor.reason)
+    return done

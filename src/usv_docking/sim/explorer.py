@@ -144,6 +144,7 @@ class DockingDriver:
         """The :class:`~usv_docking.control.cascade.ControlOutput` for now (50 Hz callers)."""
         from usv_docking.control.cascade import BodyTwist, ControlInputs, Mode, StampedGoal
         from usv_docking.pbvs.dock_filter import DockEstimate
+        from usv_docking.pbvs.supervisor import sync_filter
 
         if not self._started:
             self.supervisor.start(t)
@@ -156,8 +157,7 @@ class DockingDriver:
         if t >= self._next_supervisor:  # pbvs_node's 20 Hz
             self._next_supervisor = t + 1.0 / 20.0
             out = self.supervisor.update(t, world_T_base, self.filter.state(t))
-            if self.supervisor.take_reset_request():
-                self.filter.reset()
+            sync_filter(self.supervisor, self.filter, t)
             self.phase, self._goal = out.phase, out.goal
         goal = None
         if self._goal is not None:
