@@ -19,7 +19,7 @@ from usv_docking.pbvs.dock_filter import (
     PbvsConfigError,
     describe_config,
 )
-from usv_docking.pbvs.success import forward_extent
+from usv_docking.pbvs.success import forward_extent, lateral_half_extent
 from usv_docking.pbvs.supervisor import (
     ABORTED,
     ALIGN,
@@ -501,3 +501,19 @@ def test_a_back_out_that_cannot_clear_the_mouth_gives_up_and_resumes():
     assert "backing out" in stall(s, t + 0.2, boat, 3.1).reason
     out = stall(s, t + 3.4, boat, 15.2)
     assert out.phase == FINAL and "backing out" not in out.reason and "to go" in out.reason
+
+
+def test_a_touch_puts_a_hull_believed_beside_the_arms_back_between_them():
+    # One trial rested on the back wall 41 deg off, believed 0.46 m off the axis (really 0.06 m):
+    # a hull whose bow is on the back wall lies between the arms, so the belief is moved across too.
+    s = started()
+    t = to_final(s)
+    yaw = math.radians(-41.0)
+    boat = in_dock(-0.3, -0.46, yaw)
+    s.update(t + 0.1, in_dock(-2.0, -0.3, yaw), fs())
+    for k in range(80):
+        s.update(t + 0.2 + 0.1 * k, boat, fs())
+    assert s.touches == 1
+    moved = s.take_relocation().inverse().compose(boat)
+    y_max = 0.75 - lateral_half_extent(yaw)
+    assert moved == pytest.approx((0.75 - forward_extent(yaw), -y_max, yaw), abs=1e-9)

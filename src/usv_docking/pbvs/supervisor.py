@@ -111,6 +111,7 @@ from usv_docking.pbvs.success import (
     HullGeometry,
     area_margin,
     forward_extent,
+    lateral_half_extent,
     turning_radius,
 )
 
@@ -644,7 +645,8 @@ class DockingSupervisor:
         believing it has 0.3 m to go, pushes on, and cannot turn. Stalled with
         little to go, it pushes (a goal ``touch_push_distance`` ahead); if even
         that makes no progress, the hull touches the back wall, and the belief
-        is moved to where the dock must be for that. Stalled further out, it is
+        is moved to where the dock must be for that (along the axis; across it
+        only as far as it takes to put the hull between the arms). Stalled further out, it is
         wedged at the mouth: back out.
         """
         c, geo = self.config, self.geometry
@@ -666,13 +668,17 @@ class DockingSupervisor:
             self._push = None
             self._progress.clear()
             x_touch = 0.5 * geo.area_length - forward_extent(b.yaw, geo.hull)
+            # Touching the back wall, the hull is between the arms: no further off the axis than that.
+            y_max = max(0.0, 0.5 * geo.area_width - lateral_half_extent(b.yaw, geo.hull))
+            y_touch = min(y_max, max(-y_max, b.y))
             if x_touch <= b.x:
                 return False
-            # The boat in D is (x_touch, b.y, b.yaw): W_T_D = W_T_B * (D_T_B)^-1, D's yaw unchanged.
-            self._relocation = world_T_base.compose(Pose2D.make(x_touch, b.y, b.yaw).inverse())
+            # The boat in D is (x_touch, y_touch, b.yaw): W_T_D = W_T_B * (D_T_B)^-1, D's yaw unchanged.
+            self._relocation = world_T_base.compose(Pose2D.make(x_touch, y_touch, b.yaw).inverse())
             self.touches += 1
             self._goal = self._carrot(belief, b)  # the moved belief takes over from the next cycle
-            self.reason = "FINAL: touching the back wall: dock belief moved %.2f m along its axis" % (x_touch - b.x)
+            self.reason = ("FINAL: touching the back wall: dock belief moved %.2f m along its axis, %.2f m across"
+                           % (x_touch - b.x, b.y - y_touch))
             return True
         self._progress.append((t, b.x))
         while self._progress and t - self._progress[0][0] > c.stall_time:
