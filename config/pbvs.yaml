@@ -99,15 +99,23 @@ supervisor:
   # hull rests on the back wall, and the frozen belief is moved to where that
   # puts the dock (the NDPE reads a close dock 0.3-0.5 m too far). Further out
   # it is wedged at the mouth: it backs out astern (goal backout_distance
-  # behind) past the commit line and approaches again, or after
-  # backout_timeout resumes the final approach.
+  # behind), or after backout_timeout resumes the final approach.
   stall_time: 3.0                # [s] 0: never
   stall_progress: 0.03           # [m]
   touch_max_to_go: 0.6           # [m]
   touch_push_distance: 0.5       # [m]
   touch_push_time: 3.0           # [s]
   backout_distance: 0.15         # [m] < the controller's arrival_radius (0.2 m), so it creeps astern
-  backout_timeout: 15.0          # [s]
+  backout_timeout: 30.0          # [s]
+  # Wedged with the bow turned toward an arm (at least wedge_min_yaw), a side
+  # rests on that arm's tip: the frozen belief is moved across to put it there,
+  # the boat backs out backout_clearance and goes in again.
+  backout_clearance: 0.3         # [m]
+  wedge_min_yaw: 0.09            # [rad] 5 deg
+  # A stall within touch_repeat_window of where the last push began is a touch
+  # at once: a hull that turns a little on the back wall when pushed, then
+  # settles back, makes "progress" on every push.
+  touch_repeat_window: 0.1       # [m]
   # DOCKED: footprint inside the area with docked_margin to spare and heading
   # error below docked_heading_tol, continuously for docked_dwell.
   docked_margin: 0.0             # [m] the trials' rule (footprint fully inside); in the simulator the bow settles 2 cm off the back wall

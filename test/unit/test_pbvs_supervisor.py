@@ -476,31 +476,71 @@ def test_a_push_that_moves_the_boat_was_no_touch():
     assert "pushing" not in out.reason and s.take_relocation() is None and s.touches == 0
 
 
-def test_a_hull_wedged_at_the_mouth_backs_out_and_approaches_again():
+def test_a_hull_wedged_at_the_mouth_with_a_side_on_an_arm_tip_is_moved_across_backs_out_and_goes_in_again():
+    # NDPE trials sat at the mouth 20-50 deg off, a side on an arm's tip, the frozen belief 0.3-0.4 m
+    # off across the axis; backing out and going in on the same belief wedged them again.
     s = started()
     t = to_final(s)
-    boat = in_dock(-1.3, 0.25, math.radians(-35.0))
+    yaw = math.radians(-35.0)  # bow turned toward the right arm (-y)
+    boat = in_dock(-1.3, 0.25, yaw)
     s.update(t + 0.1, in_dock(-2.4, 0.0, 0.0), fs())
     assert s.freeze_belief
-    out = stall(s, t + 0.2, boat, 3.1)
+    outs = [s.update(t + 0.2 + 0.1 * k, boat, fs()) for k in range(32)]
+    out = outs[-1]
     assert out.phase == FINAL and "backing out" in out.reason
+    assert sum("right arm's tip: dock belief moved 0.49 m across" in o.reason for o in outs) == 1
     # Astern along its own heading, inside the controller's arrival radius.
     assert boat.inverse().compose(out.goal) == pytest.approx((-0.15, 0.0, 0.0), abs=1e-9)
-    out = s.update(t + 5.0, in_dock(-1.8, 0.3, math.radians(-35.0)), fs())
+    # The right side's line passes through the right arm's tip (-1.25, -0.75) in the moved belief.
+    moved = s.take_relocation().inverse().compose(boat)
+    assert moved.x == pytest.approx(-1.3) and moved.yaw == pytest.approx(yaw) and s.wedges == 1
+    c, sn = math.cos(yaw), math.sin(yaw)
+    along = (-1.25 - moved.x - 0.39 * sn) / c  # the side point abreast of the tip
+    assert moved.y - 0.39 * c + along * sn == pytest.approx(-0.75)
+    assert -0.55 <= along <= 0.55 and moved.y == pytest.approx(-0.239, abs=1e-3)
+    out = s.update(t + 5.0, in_dock(-1.45, 0.35, yaw), fs())
     assert out.phase == FINAL and "backing out" in out.reason
-    out = s.update(t + 9.0, in_dock(-2.1, 0.3, math.radians(-35.0)), fs())
+    out = s.update(t + 8.0, in_dock(-1.61, 0.4, yaw), fs())  # 0.31 m back: in again
+    assert out.phase == FINAL and "to go" in out.reason
+
+
+def test_a_wedge_that_cannot_tell_the_side_backs_out_to_the_commit_line_and_approaches_again():
+    s = started()
+    t = to_final(s)
+    boat = in_dock(-1.3, 0.25, math.radians(2.0))
+    s.update(t + 0.1, in_dock(-2.4, 0.0, 0.0), fs())
+    out = stall(s, t + 0.2, boat, 3.1)
+    assert "backing out" in out.reason and "tip" not in out.reason and s.take_relocation() is None
+    out = s.update(t + 6.0, in_dock(-1.8, 0.3, 0.0), fs())
+    assert out.phase == FINAL and "backing out" in out.reason
+    out = s.update(t + 12.0, in_dock(-2.1, 0.3, 0.0), fs())
     assert out.phase == APPROACH and "backed out" in out.reason and not s.freeze_belief
     assert local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)
 
 
-def test_a_back_out_that_cannot_clear_the_mouth_gives_up_and_resumes():
+def test_a_back_out_that_gets_nowhere_gives_up_and_resumes():
     s = started()
     t = to_final(s)
-    boat = in_dock(-1.3, 0.25, math.radians(-35.0))
+    boat = in_dock(-1.3, 0.25, math.radians(2.0))
     s.update(t + 0.1, boat, fs())
     assert "backing out" in stall(s, t + 0.2, boat, 3.1).reason
-    out = stall(s, t + 3.4, boat, 15.2)
+    out = stall(s, t + 3.4, boat, 30.2)
     assert out.phase == FINAL and "backing out" not in out.reason and "to go" in out.reason
+
+
+def test_a_second_stall_where_the_last_push_began_is_a_touch_at_once():
+    # A hull on the back wall 13 deg off straightened a little on every push (7 cm of "progress"),
+    # then settled back: pushed for 60 s, never touched.
+    s = started()
+    t = to_final(s)
+    yaw = math.radians(19.0)
+    s.update(t + 0.1, in_dock(-0.31, 0.0, yaw), fs())
+    assert "pushing in" in stall(s, t + 0.2, in_dock(-0.31, 0.0, yaw), 3.1).reason
+    out = s.update(t + 4.0, in_dock(-0.25, 0.0, math.radians(5.0)), fs())  # "progress"
+    assert "pushing" not in out.reason and s.touches == 0
+    reasons = [s.update(t + 4.1 + 0.1 * k, in_dock(-0.30, 0.0, yaw), fs()).reason for k in range(35)]
+    assert any("touching the back wall" in r for r in reasons) and s.touches == 1
+    assert not any("pushing" in r for r in reasons)
 
 
 def test_a_touch_puts_a_hull_believed_beside_the_arms_back_between_them():

@@ -217,8 +217,16 @@ class SupervisorConfig:
         0.15, "m", "stalled further out than touch_max_to_go (wedged at the mouth): back out astern along the "
         "boat's heading, goal this far behind it, to clear the commit line, then approach again", 0.0, 1.0,
         lo_open=True)
-    backout_timeout: float = config_param(15.0, "s", "a back-out that has not cleared the commit line this long "
+    backout_timeout: float = config_param(30.0, "s", "a back-out that has not got where it backs out to this long "
                                           "gives up and resumes the final approach", 0.0, 120.0, lo_open=True)
+    backout_clearance: float = config_param(
+        0.3, "m", "wedged with a side on an arm's tip, the belief is moved across to put it there; the boat backs out "
+        "this far and goes in again (without that, to the commit line and approaches again)", 0.0, 2.0, lo_open=True)
+    wedge_min_yaw: float = config_param(0.09, "rad", "a wedge needs this heading error to tell which side touches "
+                                        "(5 deg)", 0.0, math.pi / 2)
+    touch_repeat_window: float = config_param(
+        0.1, "m", "a stall within this of where the last push began is a touch at once (a hull that turns a "
+        "little against the back wall when pushed, then settles back)", 0.0, 1.0)
     docked_margin: float = config_param(0.0, "m", "DOCKED needs the footprint this far inside the area", 0.0, 0.5)
     docked_heading_tol: float = config_param(0.26, "rad", "DOCKED needs the heading error below this (15 deg)", 0.0,
                                        math.pi, lo_open=True)
@@ -390,6 +398,10 @@ class DockingSupervisor:
         self._progress: Deque[Any] = collections.deque()  # (t, x in D) in FINAL, for stall detection
         self._push: Optional[Any] = None  # (t, x in D) when a push began
         self._backout_since: Optional[float] = None
+        self._backout_to: Optional[float] = None  # x in D a back-out ends at (None: the commit line)
+        self._last_push_x: Optional[float] = None  # where the last push began, x in D
+        #: Wedge re-localisations since construction.
+        self.wedges = 0
         #: Touch re-localisations since construction (a statistic for trials and tests).
         self.touches = 0
         self._researches = 0  # re-searches after long holds since start
@@ -500,6 +512,8 @@ class DockingSupervisor:
         self._progress.clear()
         self._push = None
         self._backout_since = None
+        self._backout_to = None
+        self._last_push_x = None
         if phase == ABORTED:
             self._goal = None
 
@@ -603,20 +617,24 @@ class DockingSupervisor:
             self._misaligned_since = None
 
         if self._backout_since is not None:
-            if b.x < self.commit_x:
+            if self._backout_to is not None and b.x <= self._backout_to:
+                self._backout_since = self._backout_to = None  # backed off the arm: in again
+                self._progress.clear()
+            elif self._backout_to is None and b.x < self.commit_x:
                 self._goto(t, APPROACH, "backed out of the mouth (%.2f m off the axis, heading error %.0f deg): "
                            "approaching the pre-dock point again" % (b.y, math.degrees(yaw_err)))
                 self._goal = predock
                 return
-            if t - self._backout_since <= c.backout_timeout:
+            elif t - self._backout_since <= c.backout_timeout:
                 # Astern along the hull's own heading: inside the controller's arrival radius, so it
                 # creeps back (max_reverse_speed) holding its yaw.
                 self._goal = world_T_base.compose(Pose2D(-c.backout_distance, 0.0, 0.0))
-                self.reason = "FINAL: wedged at the mouth, backing out (%.2f m to the commit line)" % (
-                    b.x - self.commit_x)
+                to = self.commit_x if self._backout_to is None else self._backout_to
+                self.reason = "FINAL: wedged at the mouth, backing out (%.2f m to go back)" % (b.x - to)
                 return
-            self._backout_since = None
-            self._progress.clear()
+            else:
+                self._backout_since = self._backout_to = None
+                self._progress.clear()
 
         final_x = c.final_goal_inset
         margin = area_margin(b, Pose2D.identity(), geo.hull, geo.dock)
@@ -646,10 +664,14 @@ class DockingSupervisor:
         little to go, it pushes (a goal ``touch_push_distance`` ahead); if even
         that makes no progress, the hull touches the back wall, and the belief
         is moved to where the dock must be for that (along the axis; across it
-        only as far as it takes to put the hull between the arms). Stalled further out, it is
-        wedged at the mouth: back out.
+        only as far as it takes to put the hull between the arms). A second stall
+        where the last push began is a touch at once. Stalled further out, it is
+        wedged at the mouth with a side on an arm's tip: the belief is moved
+        across to put it there, and the boat backs out ``backout_clearance`` and
+        goes in again; when the side cannot be told, it backs out to the commit
+        line and approaches again.
         """
-        c, geo = self.config, self.geometry
+        c = self.config
         if not (self.freeze_belief and c.stall_time > 0 and b.x >= self.commit_x):
             self._progress.clear()
             self._push = None
@@ -667,19 +689,7 @@ class DockingSupervisor:
                 return True
             self._push = None
             self._progress.clear()
-            x_touch = 0.5 * geo.area_length - forward_extent(b.yaw, geo.hull)
-            # Touching the back wall, the hull is between the arms: no further off the axis than that.
-            y_max = max(0.0, 0.5 * geo.area_width - lateral_half_extent(b.yaw, geo.hull))
-            y_touch = min(y_max, max(-y_max, b.y))
-            if x_touch <= b.x:
-                return False
-            # The boat in D is (x_touch, y_touch, b.yaw): W_T_D = W_T_B * (D_T_B)^-1, D's yaw unchanged.
-            self._relocation = world_T_base.compose(Pose2D.make(x_touch, y_touch, b.yaw).inverse())
-            self.touches += 1
-            self._goal = self._carrot(belief, b)  # the moved belief takes over from the next cycle
-            self.reason = ("FINAL: touching the back wall: dock belief moved %.2f m along its axis, %.2f m across"
-                           % (x_touch - b.x, b.y - y_touch))
-            return True
+            return self._touch(belief, world_T_base, b)
         self._progress.append((t, b.x))
         while self._progress and t - self._progress[0][0] > c.stall_time:
             self._progress.popleft()
@@ -690,15 +700,69 @@ class DockingSupervisor:
             return False
         self._progress.clear()
         if to_go <= c.touch_max_to_go:
+            if self._last_push_x is not None and abs(b.x - self._last_push_x) <= c.touch_repeat_window:
+                self._last_push_x = None
+                if self._touch(belief, world_T_base, b):
+                    return True
             self._push = (t, b.x)
+            self._last_push_x = b.x
             self._goal = belief.compose(Pose2D(b.x + c.touch_push_distance, b.y, 0.0))
             self.reason = "FINAL: no progress for %.1f s with %.2f m to go: pushing in" % (c.stall_time, to_go)
-        else:
-            self._backout_since = t
-            self._goal = world_T_base.compose(Pose2D(-c.backout_distance, 0.0, 0.0))
-            self.reason = "FINAL: no progress for %.1f s with %.2f m to go: wedged at the mouth, backing out" % (
-                c.stall_time, to_go)
+            return True
+        self._backout_since = t
+        y_wedge = self._wedge_offset(b)
+        moved = ""
+        if y_wedge is not None:
+            self._relocation = world_T_base.compose(Pose2D.make(b.x, y_wedge, b.yaw).inverse())
+            self._backout_to = b.x - c.backout_clearance
+            self.wedges += 1
+            moved = "; a side on the %s arm's tip: dock belief moved %.2f m across" % (
+                "left" if b.yaw > 0 else "right", b.y - y_wedge)
+        self._goal = world_T_base.compose(Pose2D(-c.backout_distance, 0.0, 0.0))
+        self.reason = "FINAL: no progress for %.1f s with %.2f m to go: wedged at the mouth, backing out%s" % (
+            c.stall_time, to_go, moved)
         return True
+
+    def _touch(self, belief: Pose2D, world_T_base: Pose2D, b: Pose2D) -> bool:
+        """The hull rests on the back wall: move the belief there (goal and reason set). False if it already is."""
+        geo = self.geometry
+        x_touch = 0.5 * geo.area_length - forward_extent(b.yaw, geo.hull)
+        # Touching the back wall, the hull is between the arms: no further off the axis than that.
+        y_max = max(0.0, 0.5 * geo.area_width - lateral_half_extent(b.yaw, geo.hull))
+        y_touch = min(y_max, max(-y_max, b.y))
+        if x_touch <= b.x:
+            return False
+        # The boat in D is (x_touch, y_touch, b.yaw): W_T_D = W_T_B * (D_T_B)^-1, D's yaw unchanged.
+        self._relocation = world_T_base.compose(Pose2D.make(x_touch, y_touch, b.yaw).inverse())
+        self.touches += 1
+        self._goal = self._carrot(belief, b)  # the moved belief takes over from the next cycle
+        self.reason = ("FINAL: touching the back wall: dock belief moved %.2f m along its axis, %.2f m across"
+                       % (x_touch - b.x, b.y - y_touch))
+        return True
+
+    def _wedge_offset(self, b: Pose2D) -> Optional[float]:
+        """Wedged at the mouth: the lateral offset that puts the hull's side on the arm's tip, or None.
+
+        A hull stalled at the mouth with its bow turned toward one arm rests with
+        that side on the arm's tip, the corner (mouth_x, +-area_width / 2). The
+        belief's x and yaw are kept; the offset is where that side's line passes
+        through the corner. None when the heading is too small to tell the side,
+        when the corner would lie beyond the hull's ends, or when it changes
+        nothing worth moving (under 5 cm).
+        """
+        c, geo = self.config, self.geometry
+        if abs(b.yaw) < c.wedge_min_yaw:
+            return None
+        side = 1.0 if b.yaw > 0 else -1.0
+        cy, sy = math.cos(b.yaw), math.sin(b.yaw)
+        half_w, hull = 0.5 * geo.hull.width, geo.hull
+        tip_x, tip_y = geo.dock.mouth_x, side * 0.5 * geo.area_width
+        # The side's line in D: (b.x + s cy - side half_w sy, y + s sy + side half_w cy), s along the hull.
+        s_along = (tip_x - b.x + side * half_w * sy) / cy
+        if not hull.center_x - 0.5 * hull.length <= s_along <= hull.center_x + 0.5 * hull.length:
+            return None
+        y = tip_y - s_along * sy - side * half_w * cy
+        return y if abs(y - b.y) >= 0.05 else None
 
     def _docked_goal(self, belief: Pose2D, world_T_base: Pose2D, fs: FilterState) -> None:
         c = self.config
