@@ -53,6 +53,7 @@
   <!-- imgaug 0.4.0 (offline augmentation only) has no rosdep key: pip install it as the README says. -->
 
   <test_depend>rostest</test_depend>
+  <test_depend>rosbash</test_depend>
   <test_depend condition="$ROS_PYTHON_VERSION == 3">python3-pytest</test_depend>
   <test_depend condition="$ROS_PYTHON_VERSION == 3">python3-hypothesis</test_depend>
 </package>

@@ -97,6 +97,14 @@ def _rows(table):
         return 0
 
 
+def _lines(path):
+    try:
+        with open(path) as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return 0
+
+
 def _start_logger(env, log_file):
     return subprocess.Popen(
         ["rosrun", "usv_docking", "data_logger_node", "__name:=data_logger", "image:=" + IMAGE_TOPIC,
@@ -129,7 +137,11 @@ def test_kill9_then_resume_keeps_a_valid_scene(tmp_path):
         for name in ("frames.yaml", "data_logger.yaml"):
             params.update(yaml.safe_load(open(os.path.join(ROOT, "config", name))))
         # Every frame kept (min-motion off), so any loss shows in the stamps.
-        params.update(output_dir=out, dock_source="param", dock_pose=[1.0, 0.5, 0.2],
+        # A worker queue of 20 s (queue_size 600 pairs): this test is about what a kill loses,
+        # not throughput (bench-logger's subject); right after `make setup` the disk is still
+        # flushing and the per-image fsync can stall a second, which the default 1 s queue
+        # turns into counted drops that would read here as crash loss.
+        params.update(output_dir=out, dock_source="param", dock_pose=[1.0, 0.5, 0.2], queue_size=600,
                       filters=dict(params["filters"], min_translation=0.0, min_yaw=0.0))
         for k, v in params.items():
             master.setParam("/data_logger/" + k, v)
@@ -139,6 +151,9 @@ def test_kill9_then_resume_keeps_a_valid_scene(tmp_path):
                                       "--seconds", "9"], env=env)
         try:
             _wait(lambda: _rows(table) >= 45, 30, "the first run to write 1.5 s of rows")
+            # Kill while the logger is keeping up (under 0.5 s of published images not yet
+            # written), so "everything published > 1 s before the kill is on disk" is the claim.
+            _wait(lambda: _lines(pub_log) - _rows(table) <= 15, 30, "the first run to catch up")
             time.sleep(0.3)
             os.kill(logger.pid, signal.SIGKILL)
             t_kill = time.monotonic()
