@@ -112,6 +112,10 @@ supervisor:
   # the boat backs out backout_clearance and goes in again.
   backout_clearance: 0.3         # [m]
   wedge_min_yaw: 0.09            # [rad] 5 deg
+  # Wedged again after wedge_moves_max such moves in one final approach, the
+  # hull may be on an arm's tip from outside: back out to the commit line and
+  # approach again.
+  wedge_moves_max: 1             # [-]
   # A stall within touch_repeat_window of where the last push began is a touch
   # at once: a hull that turns a little on the back wall when pushed, then
   # settles back, makes "progress" on every push.

@@ -504,6 +504,30 @@ def test_a_hull_wedged_at_the_mouth_with_a_side_on_an_arm_tip_is_moved_across_ba
     assert out.phase == FINAL and "to go" in out.reason
 
 
+def test_wedged_again_after_moving_the_belief_across_backs_out_to_the_commit_line_and_approaches_again():
+    # An NDPE trial (seed 112) wedged twice, its bow on the left arm's tip from outside (true lateral
+    # 0.7 then 1.1 m, believed 0.3 and 0.1 m): each move across put the belief further off, the
+    # boat slid past the arm's outside and declared DOCKED 1.7 m beside the dock.
+    s = started()
+    t = to_final(s)
+    yaw = math.radians(-35.0)
+    s.update(t + 0.1, in_dock(-2.4, 0.0, 0.0), fs())
+    outs = [s.update(t + 0.2 + 0.1 * k, in_dock(-1.3, 0.25, yaw), fs()) for k in range(32)]
+    assert sum("tip: dock belief moved" in o.reason for o in outs) == 1 and s.wedges == 1
+    moved = s.take_relocation()
+    frozen = fs(belief=moved, frozen=True)
+    boat = moved.compose(Pose2D.make(-1.3, -0.239, yaw))  # the same place, in the moved belief
+    out = s.update(t + 4.0, moved.compose(Pose2D.make(-1.61, -0.3, yaw)), frozen)  # backed off: in again
+    assert out.phase == FINAL and "to go" in out.reason
+    reasons = [s.update(t + 4.1 + 0.1 * k, boat, frozen).reason for k in range(32)]
+    assert sum("wedged again after 1 across-move(s)" in r for r in reasons) == 1
+    assert s.take_relocation() is None and s.wedges == 1
+    out = s.update(t + 12.0, moved.compose(Pose2D.make(-2.1, -0.3, 0.0)), frozen)
+    assert out.phase == APPROACH and "backed out" in out.reason and not s.freeze_belief
+    # A new final approach may move the belief across once again.
+    assert s._wedge_moves == 0
+
+
 def test_a_wedge_that_cannot_tell_the_side_backs_out_to_the_commit_line_and_approaches_again():
     s = started()
     t = to_final(s)

@@ -224,6 +224,9 @@ class SupervisorConfig:
         "this far and goes in again (without that, to the commit line and approaches again)", 0.0, 2.0, lo_open=True)
     wedge_min_yaw: float = config_param(0.09, "rad", "a wedge needs this heading error to tell which side touches "
                                         "(5 deg)", 0.0, math.pi / 2)
+    wedge_moves_max: int = config_param(
+        1, "-", "across-moves of the belief per final approach; wedged again after that, the belief is not to be "
+        "trusted across: back out to the commit line and approach again (the belief re-estimated)", 0, 100)
     touch_repeat_window: float = config_param(
         0.1, "m", "a stall within this of where the last push began is a touch at once (a hull that turns a "
         "little against the back wall when pushed, then settles back)", 0.0, 1.0)
@@ -402,6 +405,7 @@ class DockingSupervisor:
         self._last_push_x: Optional[float] = None  # where the last push began, x in D
         #: Wedge re-localisations since construction.
         self.wedges = 0
+        self._wedge_moves = 0  # across-moves in this final approach
         #: Touch re-localisations since construction (a statistic for trials and tests).
         self.touches = 0
         self._researches = 0  # re-searches after long holds since start
@@ -514,6 +518,7 @@ class DockingSupervisor:
         self._backout_since = None
         self._backout_to = None
         self._last_push_x = None
+        self._wedge_moves = 0
         if phase == ABORTED:
             self._goal = None
 
@@ -669,7 +674,8 @@ class DockingSupervisor:
         wedged at the mouth with a side on an arm's tip: the belief is moved
         across to put it there, and the boat backs out ``backout_clearance`` and
         goes in again; when the side cannot be told, it backs out to the commit
-        line and approaches again.
+        line and approaches again, as it does when wedged again after
+        ``wedge_moves_max`` across-moves in this final approach.
         """
         c = self.config
         if not (self.freeze_belief and c.stall_time > 0 and b.x >= self.commit_x):
@@ -710,14 +716,19 @@ class DockingSupervisor:
             self.reason = "FINAL: no progress for %.1f s with %.2f m to go: pushing in" % (c.stall_time, to_go)
             return True
         self._backout_since = t
-        y_wedge = self._wedge_offset(b)
+        y_wedge = self._wedge_offset(b) if self._wedge_moves < c.wedge_moves_max else None
         moved = ""
         if y_wedge is not None:
             self._relocation = world_T_base.compose(Pose2D.make(b.x, y_wedge, b.yaw).inverse())
             self._backout_to = b.x - c.backout_clearance
             self.wedges += 1
+            self._wedge_moves += 1
             moved = "; a side on the %s arm's tip: dock belief moved %.2f m across" % (
                 "left" if b.yaw > 0 else "right", b.y - y_wedge)
+        elif self._wedge_moves:
+            # Wedged again after moving the belief across: the hull may not be between the arms at
+            # all (a bow on an arm's tip from outside); re-estimate from the pre-dock point.
+            moved = "; wedged again after %d across-move(s): to the commit line to approach again" % self._wedge_moves
         self._goal = world_T_base.compose(Pose2D(-c.backout_distance, 0.0, 0.0))
         self.reason = "FINAL: no progress for %.1f s with %.2f m to go: wedged at the mouth, backing out%s" % (
             c.stall_time, to_go, moved)
