@@ -167,6 +167,7 @@ def main(argv=None) -> int:
     p.add_argument("--realtime-factor", type=float, default=1.0, help="simulator pacing [1]")
     p.add_argument("--model", help="NDPE checkpoint for --estimator ndpe [models/ndpe.pt]")
     p.add_argument("--wind", type=float, help="mean wind speed [m/s] [config/sim_world.yaml]")
+    p.add_argument("--rviz", action="store_true", help="watch it: sim.launch's rviz:=true (config/docking.rviz)")
     p.add_argument("--json", action="store_true", help="also print the outcome as one JSON line")
     a = p.parse_args(argv)
     extra = []
@@ -174,6 +175,8 @@ def main(argv=None) -> int:
         extra.append("model:=" + os.path.abspath(a.model))
     if a.wind is not None:
         extra.append("wind_speed:=%.3f" % a.wind)
+    if a.rviz:
+        extra.append("rviz:=true")
     r = run_trial(a.seed, a.start, a.estimator, a.timeout, a.realtime_factor, extra_args=extra)
     if "final_pos_err_m" in r:
         print("docking_trial: %s — %s in %s s; final %.2f m from the dock pose (%.2f m off the axis), "
