@@ -82,8 +82,10 @@ test: setup links
 DEMO_ESTIMATOR ?= ndpe
 # RVIZ=1 shows it in rviz (config/docking.rviz) while it runs.
 RVIZ ?=
+DEMO_SAYS_ndpe := (the shipped model models/ndpe.pt on the simulated fisheye)
+DEMO_SAYS_oracle := (simulator ground truth + noise)
 demo: setup links
-	@echo "demo: estimator $(DEMO_ESTIMATOR)$(if $(filter oracle,$(DEMO_ESTIMATOR)), (simulator ground truth + noise),$(if $(filter ndpe,$(DEMO_ESTIMATOR)), (the shipped model models/ndpe.pt on the simulated fisheye)))"
+	@echo "demo: estimator $(DEMO_ESTIMATOR) $(DEMO_SAYS_$(DEMO_ESTIMATOR))"
 	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home rosrun usv_docking docking_trial --estimator $(DEMO_ESTIMATOR) --seed 5 --start 6.0 1.5 0.6$(if $(RVIZ), --rviz)
 
 # Benchmarks: JSON under bench/results/, one summary line last.
