@@ -35,11 +35,14 @@ W, H = 848, 800
 
 
 # ----------------------------------------------------------------------------
-# Publisher (python test/test_data_logger_kill.py --publish LOG --seconds S)
+# Publisher (python test/test_data_logger_kill.py --publish LOG --stop FILE --seconds S)
 
 
-def publish(log_path: str, seconds: float) -> None:
-    """Stream images + odometry in real time; append "image_stamp_ns monotonic_time" per image to LOG."""
+def publish(log_path: str, seconds: float, stop_path: str = "") -> None:
+    """Stream images + odometry in real time; append "image_stamp_ns monotonic_time" per image to LOG.
+
+    Stops after ``seconds`` or as soon as ``stop_path`` exists, whichever comes first.
+    """
     import numpy as np
     import rospy
     from nav_msgs.msg import Odometry
@@ -74,6 +77,8 @@ def publish(log_path: str, seconds: float) -> None:
             odom.twist.twist.linear.x, odom.twist.twist.angular.z = 0.5, 0.25
             opub.publish(odom)
             if k == 0 or (k * 30) // 200 != ((k - 1) * 30) // 200:
+                if stop_path and os.path.exists(stop_path):
+                    break
                 ins = ns + 1_000_000
                 img.header.stamp = rospy.Time(ins // 10**9, ins % 10**9)
                 img.data = frames[k % 4]
@@ -124,6 +129,7 @@ def test_kill9_then_resume_keeps_a_valid_scene(tmp_path):
     scene_dir = os.path.join(out, "scene_000")
     table = os.path.join(scene_dir, "labels.csv")
     pub_log = str(tmp_path / "published.txt")
+    pub_stop = str(tmp_path / "stop_publishing")
     node_log = open(str(tmp_path / "logger.log"), "w")
     with rosmaster() as env:
         import rosgraph
@@ -143,8 +149,10 @@ def test_kill9_then_resume_keeps_a_valid_scene(tmp_path):
             master.setParam("/data_logger/" + k, v)
 
         logger = _start_logger(env, node_log)
+        # The publisher streams until told to stop (a 120 s cap), so a slow start or restart
+        # on a busy machine cannot outlast the stream.
         publisher = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--publish", pub_log,
-                                      "--seconds", "9"], env=env)
+                                      "--stop", pub_stop, "--seconds", "120"], env=env)
         try:
             _wait(lambda: _rows(table) >= 45, 30, "the first run to write 1.5 s of rows")
             time.sleep(0.3)
@@ -164,6 +172,7 @@ def test_kill9_then_resume_keeps_a_valid_scene(tmp_path):
             logger = _start_logger(env, node_log)
             _wait(lambda: _rows(table) >= rows_at_kill + 45, 30, "the resumed run to write 1.5 s of rows")
             t_second = time.monotonic()
+            open(pub_stop, "w").close()
             assert publisher.wait(timeout=30) == 0
             time.sleep(1.0)
         finally:
@@ -217,6 +226,7 @@ def test_kill9_then_resume_keeps_a_valid_scene(tmp_path):
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description="publisher helper of the kill -9 test")
     parser.add_argument("--publish", required=True)
+    parser.add_argument("--stop", default="", help="stop as soon as this file exists")
     parser.add_argument("--seconds", type=float, default=9.0)
     a = parser.parse_args()
-    publish(a.publish, a.seconds)
+    publish(a.publish, a.seconds, a.stop)

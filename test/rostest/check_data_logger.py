@@ -246,6 +246,7 @@ class DataLoggerTest(unittest.TestCase):
         cls.C = s.run(0.5)
         time.sleep(0.3)  # let the last messages of C arrive before the request does
         cls.end_pose = s.pose
+        cls.mark_called = time.monotonic()
         cls.mark = cls.srv["mark_dock"]()
         cls.D = s.run(1.0, vx=0.9)
         time.sleep(0.3)
@@ -353,13 +354,23 @@ class DataLoggerTest(unittest.TestCase):
         self.assertIn("scene_001", self.stop1.message)
         self.assertIn("scene_001", self.start2.message)
 
-    def test_5_rows_on_disk_within_a_second(self):
-        latencies = []
+    def test_5_rows_stream_to_the_table(self):
+        # Rows go to the table one write() at a time while recording, not in a batch at
+        # close (SceneWriter's fsync cadence, at most flush_interval, has its own unit test
+        # with an injected clock). How long a row waits in the deep worker queue depends on
+        # how busy the machine is, so it is printed, not bounded: speed lives in bench/.
+        latencies, seen_at = [], set()
         for ins, _ons, _kind, wall in self.B + self.D:
             if ins in self.watcher.seen:
                 latencies.append(self.watcher.seen[ins] - wall)
+                seen_at.add(self.watcher.seen[ins])
         self.assertGreater(len(latencies), 50)
-        self.assertLess(max(latencies), 1.0, "a row took %.3f s to reach the table" % max(latencies))
+        latencies.sort()
+        print("publish -> table: median %.3f s, max %.3f s over %d rows, seen in %d polls"
+              % (latencies[len(latencies) // 2], latencies[-1], len(latencies), len(seen_at)))
+        self.assertGreaterEqual(len(seen_at), 10, "rows reached the table in %d batches" % len(seen_at))
+        before_mark = [ins for ins, _o, _k, _w in self.B if self.watcher.seen.get(ins, math.inf) < self.mark_called]
+        self.assertTrue(before_mark, "no row of scene_000 was in its table before ~mark_dock closed it")
 
     def test_6_diagnostics(self):
         with self.diag_lock:
