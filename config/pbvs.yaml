@@ -60,6 +60,22 @@ filter:
   # the belief (seen with the NDPE turning at the pre-dock point).
   recover_max_sigma_position: 0.35  # [m] on x or y (covariance floor included)
   recover_max_sigma_yaw: 0.12       # [rad] 6.9 deg
+  # Consensus: the NDPE is too noisy for that tight agreement, and a belief
+  # initialised 45 deg off stayed so for 40 s (bench seed 105). Over the last
+  # consensus_window, of the estimates that faced the dock (bearing within
+  # consensus_max_bearing, range >= consensus_min_range, sigmas within the
+  # consensus_max_sigma_*): if at least consensus_count are there, at least
+  # consensus_reject_fraction were rejected (jump or chi2), and at least
+  # consensus_agree_fraction lie within init_spread_* of their median, the belief
+  # is re-initialised from those. consensus_window 0 turns the rule off.
+  consensus_window: 3.0             # [s]
+  consensus_count: 15               # [-]
+  consensus_max_bearing: 0.5        # [rad] 29 deg off the bow
+  consensus_min_range: 2.0          # [m] closer, the NDPE reads the range 0.3-0.8 m long on every frame
+  consensus_max_sigma_position: 0.6 # [m]
+  consensus_max_sigma_yaw: 0.21     # [rad] 12 deg
+  consensus_reject_fraction: 0.8    # [-]
+  consensus_agree_fraction: 0.6     # [-]
 
 supervisor:
   # Pre-dock point P on the dock axis, this far outside the opening (x = -0.75
@@ -125,6 +141,11 @@ supervisor:
   docked_margin: 0.0             # [m] the trials' rule (footprint fully inside); in the simulator the bow settles 2 cm off the back wall
   docked_heading_tol: 0.26       # [rad] 15 deg (the success rule allows 20)
   docked_dwell: 1.0              # [s]
+  # DOCKED holds its goal this much further in than the final goal: the hull
+  # comes to rest short of a goal, and resting at the area's stern edge a gust
+  # pushed it out (oracle, seed 112, wind 3.9 m/s: 2.8 cm astern of the area
+  # 3 s after DOCKED). Beyond the back wall in truth, the wall stops it.
+  docked_hold_inset: 0.15        # [m]
   # SEARCH: turn in place (goal yaw search_yaw_step ahead, CCW) until the dock
   # is seen; false: command nothing.
   search_spin: true

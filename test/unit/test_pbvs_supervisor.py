@@ -143,7 +143,10 @@ def test_align_then_final_then_docked_with_goals():
     assert s.update(1.5, in_dock(-0.1, 0.0, 0.02), fs()).phase == FINAL
     out = s.update(2.01, in_dock(-0.1, 0.0, 0.02), fs())
     assert out.phase == DOCKED and "docked" in out.reason
-    assert local(out.goal) == pytest.approx((inset, 0.0, 0.0), abs=1e-9)
+    # DOCKED holds its goal further in, so a gust has room to push the hull back.
+    hold = inset + s.config.docked_hold_inset
+    assert s.config.docked_hold_inset == pytest.approx(0.15)
+    assert local(out.goal) == pytest.approx((hold, 0.0, 0.0), abs=1e-9)
     phases = [(tr.from_phase, tr.to_phase) for tr in s.transitions]
     assert phases == [(IDLE, SEARCH), (SEARCH, APPROACH), (APPROACH, ALIGN), (ALIGN, FINAL), (FINAL, DOCKED)]
 
@@ -381,7 +384,8 @@ def test_docked_goal_keeps_the_boats_lateral_offset():
     for k in range(12):
         out = s.update(t + 0.1 * k + 0.1, in_dock(-0.1, 0.15, 0.0), fs())
     assert s.phase == DOCKED
-    assert local(out.goal) == pytest.approx((s.config.final_goal_inset, 0.15, 0.0), abs=1e-9)
+    hold = s.config.final_goal_inset + s.config.docked_hold_inset
+    assert local(out.goal) == pytest.approx((hold, 0.15, 0.0), abs=1e-9)
 
 
 def test_belief_freezes_in_the_last_metres_of_final_and_thaws_outside():
@@ -422,7 +426,8 @@ def test_rejections_left_over_from_before_the_freeze_do_not_pause_the_frozen_fin
     for k in range(12):  # and DOCKED holds its goal, not the boat's pose
         out = s.update(t + 0.3 + 0.1 * k, in_dock(-0.1, 0.1, 0.0), f.state(1.0 + 0.1 * k))
     assert out.phase == DOCKED
-    assert local(out.goal) == pytest.approx((s.config.final_goal_inset, 0.1, 0.0), abs=1e-9)
+    hold = s.config.final_goal_inset + s.config.docked_hold_inset
+    assert local(out.goal) == pytest.approx((hold, 0.1, 0.0), abs=1e-9)
 
 
 def stall(s, t0, boat, seconds, step=0.1):

@@ -52,6 +52,22 @@ pass the gates, while the belief follows only slowly. Rejections of a right
 belief are outliers or noise tails on all sides of it, far from their own
 median, and do not agree.
 
+Consensus: the recovery above needs its rejections to agree tightly, which
+an estimator as noisy as the NDPE (a yaw error of about 10 degrees at 3 m)
+seldom gives, so a belief initialised wrong (45 degrees off in yaw, from three
+estimates that agreed while the dock sat at the edge of the view) stayed wrong
+for 40 s. So the filter also keeps, for ``consensus_window`` seconds, every
+estimate tested against the belief that faced the dock (bearing within
+``consensus_max_bearing`` of the bow, where the estimator is at its best, and
+at least ``consensus_min_range`` away, since close up it reads the range long
+on every frame alike) and was reasonably sure (``consensus_max_sigma_*``).
+When at least ``consensus_count`` are in the window, at least
+``consensus_reject_fraction`` of them were rejected by ``jump`` or ``chi2``,
+and at least ``consensus_agree_fraction`` of them lie within the
+initialisation spreads of their median, the camera disagrees with the belief
+and agrees with itself: the belief is re-initialised from those. A right belief
+rejects only a tail, which fails the first fraction.
+
 Modes (the paper's two implementations): ``every_frame`` (default, the
 "last single-frame"): every accepted estimate updates the belief;
 ``first_estimate`` (the "first single-frame"): the belief is frozen once
@@ -242,6 +258,27 @@ class FilterConfig:
     recover_max_sigma_yaw: float = config_param(
         0.12, "rad", "only estimates this sure of yaw count towards recovery (6.9 deg)", 0.0, math.pi, lo_open=True)
 
+    consensus_window: float = config_param(
+        3.0, "s", "consensus: estimates tested against the belief are kept this long (0: no consensus rule)", 0.0,
+        60.0)
+    consensus_count: int = config_param(15, "-", "consensus needs at least this many facing estimates in the window",
+                                        2, 1000)
+    consensus_max_bearing: float = config_param(
+        0.5, "rad", "only estimates with the dock within this of the bow count (29 deg)", 0.0, math.pi, lo_open=True)
+    consensus_min_range: float = config_param(
+        2.0, "m", "only estimates placing the dock at least this far count: closer, the NDPE reads the range "
+        "0.3-0.8 m long, all alike, and would agree on that", 0.0, 100.0)
+    consensus_max_sigma_position: float = config_param(
+        0.6, "m", "only estimates this sure of x and y count (looser than recovery's: the NDPE is noisy)", 0.0,
+        100.0, lo_open=True)
+    consensus_max_sigma_yaw: float = config_param(
+        0.21, "rad", "only estimates this sure of yaw count (12 deg)", 0.0, math.pi, lo_open=True)
+    consensus_reject_fraction: float = config_param(
+        0.8, "-", "consensus needs at least this fraction of them rejected by jump or chi2", 0.0, 1.0, lo_open=True)
+    consensus_agree_fraction: float = config_param(
+        0.6, "-", "and this fraction within init_spread_* of their median: re-initialise from those", 0.0, 1.0,
+        lo_open=True)
+
     def __post_init__(self) -> None:
         if self.default_sigma_position > self.max_sigma_position or self.default_sigma_yaw > self.max_sigma_yaw:
             raise PbvsConfigError("filter/default_sigma_* must not exceed filter/max_sigma_*, or estimates "
@@ -332,6 +369,8 @@ class _Meas(NamedTuple):
     stamp: float
     z: np.ndarray  # (3,) world x, y, yaw
     R: np.ndarray  # (3, 3) world covariance, floor added
+    bearing: float = 0.0  # [rad] of the dock from the bow (relative pose)
+    range: float = 0.0  # [m] of the dock from base_link (relative pose)
 
 
 # --------------------------------------------------------------------------- the filter
@@ -392,6 +431,7 @@ class DockFilter:
         self._last_accept_t: Optional[float] = None
         self._init_buf: List[_Meas] = []
         self._recover_buf: Deque[_Meas] = collections.deque(maxlen=self.config.recover_count)
+        self._consensus_buf: Deque[Tuple[_Meas, bool]] = collections.deque()  # (measurement, rejected)
         self._consecutive_rejections = 0
         self._reject_hold_since: Optional[float] = None
         self._reject_hold_reason = ""
@@ -515,6 +555,12 @@ class DockFilter:
         dpos = math.hypot(nu[0], nu[1])
         S = self._P_at(meas.stamp) + meas.R
         d2 = float(nu @ np.linalg.solve(S, nu))
+        if dpos > c.max_jump_position or abs(nu[2]) > c.max_jump_yaw or d2 > c.chi2_threshold:
+            consensus = self._consensus(t, meas, rejected=True)
+            if consensus is not None:
+                return consensus
+        else:
+            self._consensus(t, meas, rejected=False)
         if dpos > c.max_jump_position or abs(nu[2]) > c.max_jump_yaw:
             return self._reject_vs_belief(t, meas, "jump", "jump of %.2f m / %.1f deg from the belief (bounds "
                                           "%.2f m / %.1f deg)" % (dpos, math.degrees(nu[2]), c.max_jump_position,
@@ -574,7 +620,7 @@ class DockFilter:
         # dT's covariance is in base_link: rotate by the boat's yaw into the world.
         R = world_covariance(cov, e.world.yaw - e.relative.yaw) + self._floor
         z = np.array([e.world.x, e.world.y, wrap_angle(e.world.yaw)], dtype=float)
-        return _Meas(float(t), stamp, z, R), "", ""
+        return _Meas(float(t), stamp, z, R, math.atan2(e.relative.y, e.relative.x), rng), "", ""
 
     def _count_reject(self, reason: str, detail: str, n: int = 1) -> None:
         self.rejected_by_reason[reason] += n
@@ -617,6 +663,48 @@ class DockFilter:
                                     "from the old belief" % (len(members), shift, math.degrees(turn)))
                 return FilterUpdate(False, "reinitialised", self.last_reason, d2)
         return result
+
+    def _consensus(self, t: float, meas: _Meas, rejected: bool) -> Optional[FilterUpdate]:
+        """Keep ``meas`` for the consensus rule; re-initialise (and say so) when the window calls for it."""
+        c = self.config
+        if (c.consensus_window <= 0 or abs(meas.bearing) > c.consensus_max_bearing
+                or meas.range < c.consensus_min_range):
+            return None
+        sx, sy, syaw = (math.sqrt(max(0.0, meas.R[i, i])) for i in range(3))
+        if max(sx, sy) > c.consensus_max_sigma_position or syaw > c.consensus_max_sigma_yaw:
+            return None
+        buf = self._consensus_buf
+        buf.append((meas, rejected))
+        while buf and meas.stamp - buf[0][0].stamp > c.consensus_window:
+            buf.popleft()
+        if not rejected or len(buf) < c.consensus_count:
+            return None
+        n = len(buf)
+        n_rejected = sum(1 for _m, r in buf if r)
+        if n_rejected < c.consensus_reject_fraction * n:
+            return None
+        zs = np.array([m.z for m, _r in buf])
+        centre = np.array([np.median(zs[:, 0]), np.median(zs[:, 1]), _circular_median(zs[:, 2], meas.z[2])])
+        members = [m for m, _r in buf
+                   if math.hypot(m.z[0] - centre[0], m.z[1] - centre[1]) <= c.init_spread_position
+                   and abs(wrap_angle(m.z[2] - centre[2])) <= c.init_spread_yaw]
+        if len(members) < c.consensus_agree_fraction * n:
+            return None
+        mz = np.array([m.z for m in members])
+        mu = np.array([np.median(mz[:, 0]), np.median(mz[:, 1]), _circular_median(mz[:, 2], centre[2])])
+        assert self._mu is not None
+        shift = math.hypot(mu[0] - self._mu[0], mu[1] - self._mu[1])
+        turn = wrap_angle(mu[2] - self._mu[2])
+        self._count_reject("jump" if abs(turn) > c.max_jump_yaw or shift > c.max_jump_position else "chi2",
+                           "consensus")
+        self._set_belief(t, mu, members)
+        buf.clear()
+        self.reinitialisations += 1
+        self.last_reason = ("reinitialised: %d of %d facing estimates in %.1f s rejected, %d agree on a dock "
+                            "%.2f m / %.1f deg from the old belief" % (
+                                n_rejected, n, c.consensus_window, len(members), shift,
+                                math.degrees(turn)))
+        return FilterUpdate(False, "reinitialised", self.last_reason, float("nan"))
 
     def _accepted_now(self, t: float) -> None:
         self._last_accept_t = t

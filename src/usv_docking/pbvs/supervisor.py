@@ -234,6 +234,10 @@ class SupervisorConfig:
     docked_heading_tol: float = config_param(0.26, "rad", "DOCKED needs the heading error below this (15 deg)", 0.0,
                                        math.pi, lo_open=True)
     docked_dwell: float = config_param(1.0, "s", "DOCKED conditions must hold this long", 0.0, 60.0)
+    docked_hold_inset: float = config_param(
+        0.15, "m", "DOCKED holds its goal this much further into the dock than the final goal: the controller "
+        "stops short of a goal, and a hull that came to rest at the area's stern edge would have no room left for "
+        "a gust to push it back (the back wall stops it if the belief puts the goal beyond)", 0.0, 0.5)
     search_spin: bool = config_param(True, "-", "SEARCH turns the boat in place to bring the dock into view")
     search_yaw_step: float = config_param(0.5, "rad", "SEARCH goal yaw this far ahead of the boat's (CCW)", -math.pi,
                                     math.pi)
@@ -784,7 +788,7 @@ class DockingSupervisor:
             # At the boat's own lateral offset: the hull cannot move sideways, and a goal beside it
             # would have the controller turn toward it inside the dock.
             b = belief.inverse().compose(world_T_base)
-            self._goal = belief.compose(Pose2D(c.final_goal_inset, b.y, 0.0))
+            self._goal = belief.compose(Pose2D(c.final_goal_inset + c.docked_hold_inset, b.y, 0.0))
             if not self.reason.startswith("docked:"):
                 self.reason = "DOCKED: holding at the final goal"
 
