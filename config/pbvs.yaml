@@ -123,11 +123,15 @@ supervisor:
   touch_push_time: 3.0           # [s]
   backout_distance: 0.15         # [m] < the controller's arrival_radius (0.2 m), so it creeps astern
   backout_timeout: 30.0          # [s]
-  # Wedged with the bow turned toward an arm (at least wedge_min_yaw), a side
-  # rests on that arm's tip: the frozen belief is moved across to put it there,
-  # the boat backs out backout_clearance and goes in again.
+  # Wedged at the mouth, the hull rests on an arm's tip: with the bow turned at
+  # least wedge_side_yaw, on the arm it turns toward (a side); turned less, on the
+  # arm of the side it is believed offset to (its bow corner). The frozen belief
+  # is moved across to put it there, the boat backs out backout_clearance and
+  # goes in again. Turned less and within wedge_min_offset of the axis, the side
+  # cannot be told: back out to the commit line and approach again.
   backout_clearance: 0.3         # [m]
-  wedge_min_yaw: 0.09            # [rad] 5 deg
+  wedge_side_yaw: 0.21           # [rad] 12 deg
+  wedge_min_offset: 0.05         # [m]
   # Wedged again after wedge_moves_max such moves in one final approach, the
   # hull may be on an arm's tip from outside: back out to the commit line and
   # approach again.

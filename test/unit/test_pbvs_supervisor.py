@@ -533,16 +533,46 @@ def test_wedged_again_after_moving_the_belief_across_backs_out_to_the_commit_lin
     assert s._wedge_moves == 0
 
 
+def test_a_wedge_with_the_bow_turned_a_little_puts_the_bow_corner_of_its_offset_side_on_that_arm_tip():
+    # NDPE bench seed 104: believed 0.28 m left of the axis, the bow turned 5 deg back toward it;
+    # truly 0.52 m left, the left bow corner on the left arm's tip. Going by the turn, the belief was
+    # moved to the right arm (-0.41 m), the boat steered further left and wedged twice more.
+    s = started()
+    t = to_final(s)
+    yaw = math.radians(-5.0)
+    boat = in_dock(-1.3, 0.28, yaw)
+    s.update(t + 0.1, in_dock(-2.4, 0.0, 0.0), fs())
+    outs = [s.update(t + 0.2 + 0.1 * k, boat, fs()) for k in range(32)]
+    assert sum("left arm's tip: dock belief moved" in o.reason for o in outs) == 1
+    moved = s.take_relocation().inverse().compose(boat)
+    assert moved.x == pytest.approx(-1.3) and moved.yaw == pytest.approx(yaw)
+    # The left side's line passes through the left arm's tip (-1.25, 0.75) in the moved belief.
+    c, sn = math.cos(yaw), math.sin(yaw)
+    along = (-1.25 - moved.x + 0.39 * sn) / c
+    assert -0.55 <= along <= 0.55
+    assert moved.y + along * sn + 0.39 * c == pytest.approx(0.75)
+    assert moved.y == pytest.approx(0.363, abs=1e-3)
+    # Further out, the side's line meets the mouth beyond the bow: the bow corner rests on the tip.
+    s2 = started()
+    t = to_final(s2)
+    boat = in_dock(-2.0, 0.28, yaw)
+    s2.update(t + 0.1, in_dock(-2.4, 0.0, 0.0), fs())
+    outs = [s2.update(t + 0.2 + 0.1 * k, boat, fs()) for k in range(32)]
+    assert sum("left arm's tip: dock belief moved" in o.reason for o in outs) == 1
+    moved = s2.take_relocation().inverse().compose(boat)
+    assert moved.y + 0.55 * sn + 0.39 * c == pytest.approx(0.75)
+
+
 def test_a_wedge_that_cannot_tell_the_side_backs_out_to_the_commit_line_and_approaches_again():
     s = started()
     t = to_final(s)
-    boat = in_dock(-1.3, 0.25, math.radians(2.0))
+    boat = in_dock(-1.3, 0.02, math.radians(2.0))  # on the axis, hardly turned
     s.update(t + 0.1, in_dock(-2.4, 0.0, 0.0), fs())
     out = stall(s, t + 0.2, boat, 3.1)
     assert "backing out" in out.reason and "tip" not in out.reason and s.take_relocation() is None
-    out = s.update(t + 6.0, in_dock(-1.8, 0.3, 0.0), fs())
+    out = s.update(t + 6.0, in_dock(-1.8, 0.02, 0.0), fs())
     assert out.phase == FINAL and "backing out" in out.reason
-    out = s.update(t + 12.0, in_dock(-2.1, 0.3, 0.0), fs())
+    out = s.update(t + 12.0, in_dock(-2.1, 0.02, 0.0), fs())
     assert out.phase == APPROACH and "backed out" in out.reason and not s.freeze_belief
     assert local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)
 

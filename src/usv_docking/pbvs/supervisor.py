@@ -222,8 +222,12 @@ class SupervisorConfig:
     backout_clearance: float = config_param(
         0.3, "m", "wedged with a side on an arm's tip, the belief is moved across to put it there; the boat backs out "
         "this far and goes in again (without that, to the commit line and approaches again)", 0.0, 2.0, lo_open=True)
-    wedge_min_yaw: float = config_param(0.09, "rad", "a wedge needs this heading error to tell which side touches "
-                                        "(5 deg)", 0.0, math.pi / 2)
+    wedge_side_yaw: float = config_param(
+        0.21, "rad", "wedged with the bow turned at least this far (12 deg), the side it turns toward rests on that "
+        "arm's tip; turned less, the bow corner on the side the boat is offset to does", 0.0, math.pi / 2)
+    wedge_min_offset: float = config_param(
+        0.05, "m", "turned less than wedge_side_yaw and believed closer than this to the axis, the side cannot be "
+        "told", 0.0, 1.0)
     wedge_moves_max: int = config_param(
         1, "-", "across-moves of the belief per final approach; wedged again after that, the belief is not to be "
         "trusted across: back out to the commit line and approach again (the belief re-estimated)", 0, 100)
@@ -728,7 +732,7 @@ class DockingSupervisor:
             self.wedges += 1
             self._wedge_moves += 1
             moved = "; a side on the %s arm's tip: dock belief moved %.2f m across" % (
-                "left" if b.yaw > 0 else "right", b.y - y_wedge)
+                "left" if y_wedge > 0 else "right", abs(y_wedge - b.y))
         elif self._wedge_moves:
             # Wedged again after moving the belief across: the hull may not be between the arms at
             # all (a bow on an arm's tip from outside); re-estimate from the pre-dock point.
@@ -756,26 +760,33 @@ class DockingSupervisor:
         return True
 
     def _wedge_offset(self, b: Pose2D) -> Optional[float]:
-        """Wedged at the mouth: the lateral offset that puts the hull's side on the arm's tip, or None.
+        """Wedged at the mouth: the lateral offset that puts the hull on the arm's tip, or None.
 
-        A hull stalled at the mouth with its bow turned toward one arm rests with
-        that side on the arm's tip, the corner (mouth_x, +-area_width / 2). The
-        belief's x and yaw are kept; the offset is where that side's line passes
-        through the corner. None when the heading is too small to tell the side,
-        when the corner would lie beyond the hull's ends, or when it changes
-        nothing worth moving (under 5 cm).
+        The tip is the corner (mouth_x, +-area_width / 2). Which side rests on it:
+        with the bow turned at least ``wedge_side_yaw`` toward an arm, the side it
+        turns toward (its line swept across the tip); turned less, the side the
+        boat is believed offset to, its bow corner on the tip (a boat off the axis
+        steering back toward it leads with the corner on its offset side: in 34
+        wedges of four bench runs the turn's side was the touching one in 15 and
+        wrong in 10, this rule in 29 and 2). The belief's x and yaw are kept; the
+        offset is where that side's line passes through the tip, or, if that point
+        lies beyond the bow, where the bow corner does. None when the side cannot
+        be told (turned less than ``wedge_side_yaw`` and within ``wedge_min_offset``
+        of the axis) or when it changes nothing worth moving (under 5 cm).
         """
         c, geo = self.config, self.geometry
-        if abs(b.yaw) < c.wedge_min_yaw:
+        if abs(b.yaw) >= c.wedge_side_yaw:
+            side = 1.0 if b.yaw > 0 else -1.0
+        elif abs(b.y) >= c.wedge_min_offset:
+            side = 1.0 if b.y > 0 else -1.0
+        else:
             return None
-        side = 1.0 if b.yaw > 0 else -1.0
         cy, sy = math.cos(b.yaw), math.sin(b.yaw)
         half_w, hull = 0.5 * geo.hull.width, geo.hull
         tip_x, tip_y = geo.dock.mouth_x, side * 0.5 * geo.area_width
         # The side's line in D: (b.x + s cy - side half_w sy, y + s sy + side half_w cy), s along the hull.
         s_along = (tip_x - b.x + side * half_w * sy) / cy
-        if not hull.center_x - 0.5 * hull.length <= s_along <= hull.center_x + 0.5 * hull.length:
-            return None
+        s_along = min(max(s_along, hull.center_x - 0.5 * hull.length), hull.center_x + 0.5 * hull.length)
         y = tip_y - s_along * sy - side * half_w * cy
         return y if abs(y - b.y) >= 0.05 else None
 
