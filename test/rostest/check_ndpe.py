@@ -127,6 +127,15 @@ class NdpeTest(unittest.TestCase):
         base_frame = rospy.get_param("/estimator/base_frame")
         self.assertEqual(world_frame, "camera_odom_frame")
         ests = fresh()
+        # The node can publish an estimate before this checker has taken in the same image (its
+        # own 848x800 subscription is slower on a busy machine): wait for it to catch up.
+        newest = max(e.header.stamp.to_nsec() for e in ests)
+
+        def caught_up():
+            with self.lock:
+                return max(self.image_stamps) >= newest
+
+        self.assertTrue(wait_for(caught_up, 30.0, 0.05), "this checker never saw an image as new as the estimates")
         with self.lock:
             stamps = set(self.image_stamps)
         self.assertEqual(len({e.header.stamp.to_nsec() for e in ests}), len(ests), "one estimate per image")
