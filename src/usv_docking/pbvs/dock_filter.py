@@ -381,6 +381,24 @@ def _circular_median(yaws: Sequence[float], ref: float) -> float:
     return wrap_angle(ref + float(np.median([wrap_angle(y - ref) for y in yaws])))
 
 
+def _median_pose(members: Sequence[_Meas], ref: float) -> np.ndarray:
+    """Per-axis median of the members' world poses (yaw: circular, around ``ref``)."""
+    zs = np.array([m.z for m in members])
+    return np.array([np.median(zs[:, 0]), np.median(zs[:, 1]), _circular_median(zs[:, 2], ref)])
+
+
+def _near(m: _Meas, centre: np.ndarray, spread_pos: float, spread_yaw: float) -> bool:
+    """``m`` lies within ``spread_pos`` [m] and ``spread_yaw`` [rad] of ``centre``."""
+    return (math.hypot(m.z[0] - centre[0], m.z[1] - centre[1]) <= spread_pos
+            and abs(wrap_angle(m.z[2] - centre[2])) <= spread_yaw)
+
+
+def _sigmas(m: _Meas) -> Tuple[float, float, float]:
+    """Standard deviations of x, y [m] and yaw [rad] of ``m``'s world covariance."""
+    sx, sy, syaw = (math.sqrt(max(0.0, float(m.R[i, i]))) for i in range(3))
+    return sx, sy, syaw
+
+
 def _rot3(yaw: float) -> np.ndarray:
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -555,19 +573,19 @@ class DockFilter:
         dpos = math.hypot(nu[0], nu[1])
         S = self._P_at(meas.stamp) + meas.R
         d2 = float(nu @ np.linalg.solve(S, nu))
-        if dpos > c.max_jump_position or abs(nu[2]) > c.max_jump_yaw or d2 > c.chi2_threshold:
-            consensus = self._consensus(t, meas, rejected=True)
-            if consensus is not None:
-                return consensus
-        else:
-            self._consensus(t, meas, rejected=False)
         if dpos > c.max_jump_position or abs(nu[2]) > c.max_jump_yaw:
-            return self._reject_vs_belief(t, meas, "jump", "jump of %.2f m / %.1f deg from the belief (bounds "
-                                          "%.2f m / %.1f deg)" % (dpos, math.degrees(nu[2]), c.max_jump_position,
-                                                                  math.degrees(c.max_jump_yaw)), d2)
-        if d2 > c.chi2_threshold:
-            return self._reject_vs_belief(t, meas, "chi2", "chi2 %.1f > %.2f (%.2f m / %.1f deg from the belief)"
-                                          % (d2, c.chi2_threshold, dpos, math.degrees(nu[2])), d2)
+            reason, detail = "jump", "jump of %.2f m / %.1f deg from the belief (bounds %.2f m / %.1f deg)" % (
+                dpos, math.degrees(nu[2]), c.max_jump_position, math.degrees(c.max_jump_yaw))
+        elif d2 > c.chi2_threshold:
+            reason, detail = "chi2", "chi2 %.1f > %.2f (%.2f m / %.1f deg from the belief)" % (
+                d2, c.chi2_threshold, dpos, math.degrees(nu[2]))
+        else:
+            reason = detail = ""
+        consensus = self._consensus(t, meas, reason)
+        if consensus is not None:
+            return consensus
+        if reason:
+            return self._reject_vs_belief(t, meas, reason, detail, d2)
 
         # Kalman update with H = I, Joseph form so P stays symmetric positive definite.
         P = self._P_at(meas.stamp)
@@ -640,7 +658,7 @@ class DockFilter:
     def _reject_vs_belief(self, t: float, meas: _Meas, reason: str, detail: str, d2: float) -> FilterUpdate:
         result = self._reject(t, reason, detail, d2)
         c = self.config
-        sx, sy, syaw = (math.sqrt(max(0.0, meas.R[i, i])) for i in range(3))
+        sx, sy, syaw = _sigmas(meas)
         if max(sx, sy) > c.recover_max_sigma_position or syaw > c.recover_max_sigma_yaw:
             # Vague estimates "agree" under their own covariance wherever they land: a network
             # that is consistently wrong and unsure (the dock at the edge of the view while the
@@ -664,46 +682,41 @@ class DockFilter:
                 return FilterUpdate(False, "reinitialised", self.last_reason, d2)
         return result
 
-    def _consensus(self, t: float, meas: _Meas, rejected: bool) -> Optional[FilterUpdate]:
-        """Keep ``meas`` for the consensus rule; re-initialise (and say so) when the window calls for it."""
+    def _consensus(self, t: float, meas: _Meas, reason: str) -> Optional[FilterUpdate]:
+        """Keep ``meas`` (``reason``: its rejection against the belief, "" if it passed) for the
+        consensus rule; re-initialise, counting it under ``reason``, when the window calls for it."""
         c = self.config
         if (c.consensus_window <= 0 or abs(meas.bearing) > c.consensus_max_bearing
                 or meas.range < c.consensus_min_range):
             return None
-        sx, sy, syaw = (math.sqrt(max(0.0, meas.R[i, i])) for i in range(3))
+        sx, sy, syaw = _sigmas(meas)
         if max(sx, sy) > c.consensus_max_sigma_position or syaw > c.consensus_max_sigma_yaw:
             return None
         buf = self._consensus_buf
-        buf.append((meas, rejected))
+        buf.append((meas, bool(reason)))
         while buf and meas.stamp - buf[0][0].stamp > c.consensus_window:
             buf.popleft()
-        if not rejected or len(buf) < c.consensus_count:
+        if not reason or len(buf) < c.consensus_count:
             return None
         n = len(buf)
         n_rejected = sum(1 for _m, r in buf if r)
         if n_rejected < c.consensus_reject_fraction * n:
             return None
-        zs = np.array([m.z for m, _r in buf])
-        centre = np.array([np.median(zs[:, 0]), np.median(zs[:, 1]), _circular_median(zs[:, 2], meas.z[2])])
-        members = [m for m, _r in buf
-                   if math.hypot(m.z[0] - centre[0], m.z[1] - centre[1]) <= c.init_spread_position
-                   and abs(wrap_angle(m.z[2] - centre[2])) <= c.init_spread_yaw]
+        centre = _median_pose([m for m, _r in buf], meas.z[2])
+        members = [m for m, _r in buf if _near(m, centre, c.init_spread_position, c.init_spread_yaw)]
         if len(members) < c.consensus_agree_fraction * n:
             return None
-        mz = np.array([m.z for m in members])
-        mu = np.array([np.median(mz[:, 0]), np.median(mz[:, 1]), _circular_median(mz[:, 2], centre[2])])
+        mu = _median_pose(members, centre[2])
         assert self._mu is not None
         shift = math.hypot(mu[0] - self._mu[0], mu[1] - self._mu[1])
         turn = wrap_angle(mu[2] - self._mu[2])
-        self._count_reject("jump" if abs(turn) > c.max_jump_yaw or shift > c.max_jump_position else "chi2",
-                           "consensus")
+        self._count_reject(reason, "consensus")
         self._set_belief(t, mu, members)
         buf.clear()
         self.reinitialisations += 1
         self.last_reason = ("reinitialised: %d of %d facing estimates in %.1f s rejected, %d agree on a dock "
                             "%.2f m / %.1f deg from the old belief" % (
-                                n_rejected, n, c.consensus_window, len(members), shift,
-                                math.degrees(turn)))
+                                n_rejected, n, c.consensus_window, len(members), shift, math.degrees(turn)))
         return FilterUpdate(False, "reinitialised", self.last_reason, float("nan"))
 
     def _accepted_now(self, t: float) -> None:
@@ -716,8 +729,7 @@ class DockFilter:
     def _agreeing_centre(members: Sequence[_Meas], spread_pos: float, spread_yaw: float,
                          chi2: float) -> Optional[np.ndarray]:
         """Median of ``members`` if every one lies within the spreads, or ``chi2`` under its own R, of it."""
-        zs = np.array([m.z for m in members])
-        centre = np.array([np.median(zs[:, 0]), np.median(zs[:, 1]), _circular_median(zs[:, 2], zs[0, 2])])
+        centre = _median_pose(members, members[0].z[2])
         for m in members:
             d = m.z - centre
             d[2] = wrap_angle(d[2])
@@ -755,16 +767,13 @@ class DockFilter:
                                % (len(expired), c.init_window), len(expired))
         best: List[_Meas] = []
         for cand in reversed(self._init_buf):  # newest first: on a tie the newest cluster wins
-            members = [m for m in self._init_buf
-                       if math.hypot(m.z[0] - cand.z[0], m.z[1] - cand.z[1]) <= c.init_spread_position
-                       and abs(wrap_angle(m.z[2] - cand.z[2])) <= c.init_spread_yaw]
+            members = [m for m in self._init_buf if _near(m, cand.z, c.init_spread_position, c.init_spread_yaw)]
             if len(members) > len(best):
                 best = members
         if len(best) < c.init_count:
             self.last_reason = "initialising: %d of %d agreeing estimates" % (len(best), c.init_count)
             return FilterUpdate(False, "pending", self.last_reason, float("nan"))
-        zs = np.array([m.z for m in best])
-        mu = np.array([np.median(zs[:, 0]), np.median(zs[:, 1]), _circular_median(zs[:, 2], zs[-1, 2])])
+        mu = _median_pose(best, best[-1].z[2])
         outliers = len(self._init_buf) - len(best)
         self._init_buf = []
         self._set_belief(t, mu, best)
