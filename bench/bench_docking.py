@@ -11,7 +11,9 @@ error), ``open_loop`` (the dock remembered in drifting VIO). Every method sees
 the same N starts, seeds and winds.
 
 Writes bench/results/docking.json and bench/results/docking_trajectories.png;
-the last line printed is the summary.
+the last line printed is the summary. Each trial's belief trace (every 0.5 s)
+goes to build/bench/NAME_METHOD_traces.json; ``--record-estimates`` also keeps
+every dock estimate and the true dock in build/bench/NAME_METHOD_estimates.json.
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ def trial_starts(n: int, seed: int = 2026):
 
 def for_json(trial):
     """A trial's record without its path and belief trace (those go to the plot and build/bench/)."""
-    return {k: v for k, v in trial.items() if k not in ("path", "trace")}
+    return {k: v for k, v in trial.items() if k not in ("path", "trace", "estimates", "true_dock")}
 
 
 def summarise(trials):
@@ -136,6 +138,9 @@ def main(argv=None):
     p.add_argument("--merge", action="store_true",
                    help="keep the other methods already in bench/results/NAME.json (same starts required), so "
                         "methods run in separate invocations end up side by side in one file")
+    p.add_argument("--record-estimates", action="store_true",
+                   help="also keep every dock estimate of every trial, and the true dock, in "
+                        "build/bench/NAME_METHOD_estimates.json (for replaying the DockFilter offline)")
     a = p.parse_args(argv)
     starts = trial_starts(a.trials)
     out_json = os.path.join(ROOT, "bench", "results", a.out + ".json")
@@ -156,7 +161,8 @@ def main(argv=None):
             # A fresh process per trial: rospy talks to one master per process.
             with ctx.Pool(1, maxtasksperchild=1) as pool:
                 r = pool.apply(run_trial, (s["seed"], s["start"]), dict(
-                    estimator=method, timeout=120.0, realtime_factor=rtf, extra_args=["wind_speed:=%.3f" % s["wind"]] + (
+                    estimator=method, timeout=120.0, realtime_factor=rtf, record_estimates=a.record_estimates,
+                    extra_args=["wind_speed:=%.3f" % s["wind"]] + (
                         ["model:=" + os.path.abspath(a.model)] if (a.model and method == "ndpe") else [])))
             r.update(wind=s["wind"], start_distance=s["distance"], start_bearing_deg=s["bearing_deg"],
                      start_heading_error_deg=s["heading_error_deg"])
@@ -180,6 +186,14 @@ def main(argv=None):
         os.makedirs(trace_dir, exist_ok=True)
         with open(os.path.join(trace_dir, "%s_%s_traces.json" % (a.out, method)), "w") as f:
             json.dump({str(t["seed"]): t.get("trace", []) for t in per}, f)
+        if a.record_estimates:
+            with open(os.path.join(trace_dir, "%s_%s_estimates.json" % (a.out, method)), "w") as f:
+                json.dump({"format": "per seed: estimates = [stamp, world x, y, yaw, relative x, y, yaw, "
+                                     "covariance x9 (row-major, x y yaw)]; path = [t, x, y, yaw] of the true "
+                                     "boat every 0.5 s and true_dock = [x, y, yaw], both in the simulator's frame",
+                           "trials": {str(t["seed"]): {"estimates": t.get("estimates", []),
+                                                       "true_dock": t.get("true_dock"),
+                                                       "path": t.get("path", [])} for t in per}}, f)
     os.makedirs(os.path.join(ROOT, "bench", "results"), exist_ok=True)
     methods = {m: dict(results[m]["summary"], per_trial=[for_json(t) for t in results[m]["per_trial"]])
                for m in results}

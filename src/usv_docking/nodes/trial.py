@@ -34,8 +34,16 @@ def free_port() -> int:
 
 def run_trial(seed: int, start: List[float], estimator: str = "oracle", timeout: float = 120.0,
               realtime_factor: float = 1.0, camera: Optional[bool] = None, settle: float = 3.0,
-              extra_args: Optional[List[str]] = None, wall_limit: float = 600.0) -> Dict:
-    """Run one docking trial in a fresh master; returns the outcome as a dict."""
+              extra_args: Optional[List[str]] = None, wall_limit: float = 600.0,
+              record_estimates: bool = False) -> Dict:
+    """Run one docking trial in a fresh master; returns the outcome as a dict.
+
+    ``record_estimates``: the result also has ``estimates``, every DockPoseEstimate the
+    estimator published, as ``[stamp, world x, y, yaw, relative x, y, yaw, 9 covariance
+    terms]`` (the dock in W and in B, row-major 3x3 over x, y, yaw), and ``true_dock``,
+    the dock's true pose in the simulator's frame (that of ``path``): with the path, enough
+    to replay the DockFilter offline and score it against the truth.
+    """
     port = free_port()
     env = dict(os.environ, ROS_MASTER_URI="http://localhost:%d" % port, ROS_IP="127.0.0.1", ROS_HOSTNAME="localhost")
     home = env.get("ROS_HOME", os.path.expanduser("~/.ros"))
@@ -48,7 +56,7 @@ def run_trial(seed: int, start: List[float], estimator: str = "oracle", timeout:
     log = open(os.path.join(home, "trial_%d.log" % port), "w")
     launch = subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT)
     try:
-        return _watch(env, timeout, settle, wall_limit, seed, start, estimator)
+        return _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_estimates)
     finally:
         launch.terminate()
         try:
@@ -58,14 +66,14 @@ def run_trial(seed: int, start: List[float], estimator: str = "oracle", timeout:
         log.close()
 
 
-def _watch(env, timeout, settle, wall_limit, seed, start, estimator) -> Dict:
+def _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_estimates=False) -> Dict:
     os.environ.update({k: env[k] for k in ("ROS_MASTER_URI", "ROS_IP", "ROS_HOSTNAME")})
     import rospy
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
 
     from usv_docking.geometry import pose2d_from_pose_msg, relative_pose
-    from usv_docking.msg import ContactEvent, DockingState
+    from usv_docking.msg import ContactEvent, DockingState, DockPoseEstimate
     from usv_docking.pbvs.success import docking_success
 
     names = {DockingState.PHASE_IDLE: "IDLE", DockingState.PHASE_SEARCH: "SEARCH",
@@ -73,7 +81,7 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator) -> Dict:
              DockingState.PHASE_FINAL: "FINAL", DockingState.PHASE_DOCKED: "DOCKED",
              DockingState.PHASE_ABORTED: "ABORTED"}
     lock = threading.Lock()
-    st: Dict = {"phases": [], "contacts": [], "path": [], "trace": [], "state": None}
+    st: Dict = {"phases": [], "contacts": [], "path": [], "trace": [], "state": None, "estimates": []}
     wall0 = time.monotonic()
     while True:  # the master comes up with roslaunch
         try:
@@ -104,7 +112,12 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator) -> Dict:
                     st["trace"].append((round(m.header.stamp.to_sec(), 2), names[s.phase],
                                         round(math.degrees(s.heading_error), 1) if math.isfinite(s.heading_error)
                                         else None, round(math.degrees(-rel.yaw), 1), round(rel.x, 2),
-                                        round(rel.y, 2), s.reason[:90]))
+                                        round(rel.y, 2), s.reason))
+
+    def on_estimate(m):
+        with lock:
+            st["estimates"].append([m.header.stamp.to_sec(), m.world.x, m.world.y, m.world.theta,
+                                    m.relative.x, m.relative.y, m.relative.theta] + list(m.covariance))
 
     subs = [rospy.Subscriber("/pbvs/state", DockingState, on_state, queue_size=50),
             rospy.Subscriber("/sim/contact", ContactEvent, lambda m: st["contacts"].append(m.impact_speed),
@@ -112,6 +125,8 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator) -> Dict:
             rospy.Subscriber("/sim/ground_truth/odom", Odometry, on_truth, queue_size=5),
             rospy.Subscriber("/sim/ground_truth/dock", PoseStamped,
                              lambda m: st.update(dock=pose2d_from_pose_msg(m.pose)), queue_size=1)]
+    if record_estimates:
+        subs.append(rospy.Subscriber("/estimator/estimate", DockPoseEstimate, on_estimate, queue_size=100))
     t0 = None
     end_at = None
     outcome = "timeout"
@@ -143,6 +158,8 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator) -> Dict:
               "accepted_estimates": state.accepted_estimates if state else 0,
               "rejected_estimates": state.rejected_estimates if state else 0,
               "path": st["path"], "trace": st["trace"], "wall_s": time.monotonic() - wall0}
+    if record_estimates:
+        result.update(estimates=st["estimates"], true_dock=list(dock) if dock is not None else None)
     if truth is not None and dock is not None:
         rel = relative_pose(dock, truth[1])  # the boat in the dock frame
         judged = docking_success(truth[1], dock)  # the trials' rule: footprint inside, heading <= 20 deg
@@ -188,7 +205,7 @@ def main(argv=None) -> int:
     else:
         print("docking_trial: FAILURE — no ground truth received (%s)" % r["outcome"])
     if a.json:
-        print(json.dumps({k: v for k, v in r.items() if k not in ("path", "trace")}))
+        print(json.dumps({k: v for k, v in r.items() if k not in ("path", "trace", "estimates")}))
     return 0 if r["success"] else 1
 
 
