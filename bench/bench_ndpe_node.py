@@ -1,10 +1,15 @@
 #!/usr/bin/env python3
-"""End-to-end ndpe_node benchmark: the simulator's 30 Hz fisheye into the real node, per backbone.
+"""End-to-end ndpe_node benchmark: a 30 Hz 848x800 fisheye stream into the real node, per backbone.
 
-Per model, each run starts ``sim.launch dock:=true estimator:=ndpe
-controller:=false camera:=true`` (sim_node rendering 848x800 mono8 at 30 Hz
-of simulated time, stm32_sim, pbvs_node and ndpe_node as ``/estimator``) under
-its own master on a free loopback port. A measuring process (this file,
+Per model and feed, each run starts ``sim.launch dock:=true estimator:=ndpe
+controller:=false camera:=true`` (sim_node publishing 848x800 mono8 frames,
+stm32_sim, pbvs_node and ndpe_node as ``/estimator``) under its own master on
+a free loopback port. The feeds (``--feeds``, :data:`FEEDS`): ``replay``, the
+headline, 30 frames rendered once and then looped at 30 Hz (``camera_replay:=30``:
+each frame costs the publisher a copy, as a camera driver's does, so the 2 cores
+are the node's); ``render``, every frame rendered on the same cores (~12 ms of
+CPU per frame, as in a simulated docking); ``capacity``, the looped frames at
+60 Hz (``camera_rate:=60``), the most the node keeps up with. A measuring process (this file,
 ``--measure`` mode) waits for the first estimate, lets ``--warmup`` seconds
 pass, then for ``--seconds`` of wall time records:
 
@@ -35,7 +40,9 @@ default, MC samples from the checkpoint). Writes ``bench/results/ndpe_node.json`
 (or ``--output``); prints one summary line last. ``make bench-ndpe`` runs it.
 
 The JSON's ``backbones`` section (the issue's schema; ``models`` keeps every
-number above) has per model ``hz`` (median ``estimate_hz``),
+number above, per feed under ``feeds``) has per model ``hz`` (median
+``estimate_hz`` on the headline feed), ``hz_rendered_feed``, ``capacity_hz``,
+``dropped_fraction``,
 ``latency_ms_p50`` / ``latency_ms_p99`` (median wall-clock latencies),
 ``peak_rss_mb`` (``hwm_mb``), ``arch``, ``weights``, ``input`` and the
 accuracy on the held-out set named under the top-level ``heldout``
@@ -297,15 +304,26 @@ def measure(seconds: float, warmup: float, start_timeout: float) -> Dict[str, An
 # Orchestration
 
 
-def one_run(model: str, args: argparse.Namespace, seed: int) -> Dict[str, Any]:
-    """sim.launch with ndpe_node on ``model`` under a fresh master; one measured window."""
+#: The image feeds a model is measured on (``--feeds``): name -> (sim_node ~camera_replay frames, camera Hz).
+#: ``replay``: the simulator renders 30 frames once, then loops them at the camera's 30 Hz, so a frame
+#: costs what a camera driver's does (a copy) and the node is measured, not the renderer sharing its
+#: two cores. ``render``: every frame rendered (~12 ms each) on the same cores, as in a simulated
+#: docking. ``capacity``: the looped frames at 60 Hz, twice the camera rate: the most the node keeps up with.
+FEEDS = {"replay": (30, 30.0), "render": (0, 30.0), "capacity": (30, 60.0)}
+DEFAULT_FEEDS = "replay,render,capacity"
+
+
+def one_run(model: str, args: argparse.Namespace, seed: int, feed: str = "replay") -> Dict[str, Any]:
+    """sim.launch with ndpe_node on ``model`` under a fresh master, fed by ``feed``; one measured window."""
+    replay, rate = FEEDS[feed]
     port = free_port()
     env = dict(os.environ, ROS_MASTER_URI="http://localhost:%d" % port, ROS_IP="127.0.0.1", ROS_HOSTNAME="localhost")
     home = env.get("ROS_HOME", os.path.expanduser("~/.ros"))
     os.makedirs(home, exist_ok=True)
     cmd = ["roslaunch", "-p", str(port), "usv_docking", "sim.launch", "dock:=true", "estimator:=ndpe",
            "model:=" + model, "camera:=true", "controller:=false", "seed:=%d" % seed,
-           "realtime_factor:=1.0", "port:=%s" % os.path.join(home, "bench_ndpe_%d" % port, "tty")]
+           "realtime_factor:=1.0", "port:=%s" % os.path.join(home, "bench_ndpe_%d" % port, "tty"),
+           "camera_replay:=%d" % replay, "camera_rate:=%g" % rate]
     log_path = os.path.join(home, "bench_ndpe_%d.log" % port)
     with open(log_path, "w") as log:
         launch = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
@@ -379,8 +397,15 @@ def backbone_entry(summary: Dict[str, Any], info: Dict[str, Any], accuracy: Any,
     """
     if preprocess is None and info.get("size") is not None:
         preprocess = {"size": info["size"], "crop": "center_square"}
+    feeds = summary.get("feeds") or {}
     e: Dict[str, Any] = {
         "hz": _num(summary.get("estimate_hz")),
+        "feed": summary.get("feed", "render"),
+        "dropped_fraction": _num(summary.get("dropped_fraction")),
+        # The same node fed by the renderer on the same two cores, and by looped frames at twice the
+        # camera rate (the most it keeps up with); None where that feed was not run.
+        "hz_rendered_feed": _num((feeds.get("render") or {}).get("estimate_hz")),
+        "capacity_hz": _num((feeds.get("capacity") or {}).get("estimate_hz")),
         # The node's own latency field (its clock at publish minus the image stamp): simulated
         # time, equal to wall time at the real-time factor 1 the bench runs at. The wall-clock
         # pair (camera_info arrival here -> estimate arrival here) is kept in ``models``, but
@@ -492,6 +517,11 @@ def main() -> int:
     p.add_argument("--runs", type=int, default=3, help="runs per model, medians reported [%(default)s]")
     p.add_argument("--start-timeout", type=float, default=180.0, help="launch to first estimate [%(default)s s]")
     p.add_argument("--seed", type=int, default=1, help="simulator seed of run 1 (run k: seed + k - 1) [%(default)s]")
+    p.add_argument("--feeds", default=DEFAULT_FEEDS,
+                   help="image feeds per model, the first gives the headline numbers: replay (30 rendered frames "
+                        "looped at 30 Hz: the node alone), render (every frame rendered on the same cores), "
+                        "capacity (looped at 60 Hz) [%(default)s]")
+    p.add_argument("--capacity-runs", type=int, default=1, help="runs of the capacity feed per model [%(default)s]")
     p.add_argument("--output", "-o", default=DEFAULT_OUTPUT, help="JSON result [bench/results/ndpe_node.json]")
     p.add_argument("--heldout", nargs="+", metavar="DIR",
                    help="held-out dataset folders for the accuracy of trained checkpoints "
@@ -517,6 +547,9 @@ def main() -> int:
     args = p.parse_args()
     if args.seconds <= 0 or args.runs < 1 or args.warmup < 0:
         p.error("--seconds and --runs must be positive, --warmup >= 0")
+    feeds = [f.strip() for f in args.feeds.split(",") if f.strip()]
+    if not feeds or any(f not in FEEDS for f in feeds):
+        p.error("--feeds: a comma-separated list of %s" % ", ".join(FEEDS))
     if args.heldout:
         heldout = [os.path.abspath(d) for d in args.heldout]
         missing = [d for d in heldout if not os.path.isdir(d)]
@@ -548,20 +581,28 @@ def main() -> int:
             info.update(weights="models/ndpe.pt")
             models.append(("shipped", SHIPPED, info))
         for label, path, info in models:
-            runs = []
-            for k in range(args.runs):
-                print("bench_ndpe_node: %s run %d/%d ..." % (label, k + 1, args.runs), file=sys.stderr, flush=True)
-                r = one_run(path, args, args.seed + k)
-                print("  %.1f Hz (images %.1f Hz, rtf %.2f), latency p50 %.3f s p99 %.3f s, dropped %d/%d "
-                      "(node: mailbox %s, no tf %s), rss %.0f MB, cpu %.0f %%"
-                      % (r["estimate_hz"], r["image_hz"], r["realtime_factor"], r["latency_p50_s"], r["latency_p99_s"],
-                         r["dropped_frames"], r["images"], r["node_dropped"], r["node_no_pose"], r["rss_mb"],
-                         r["cpu_percent"]),
-                      file=sys.stderr, flush=True)
-                runs.append(r)
+            by_feed: Dict[str, Dict[str, Any]] = {}
+            for feed in feeds:
+                runs = []
+                n_runs = args.capacity_runs if feed == "capacity" else args.runs
+                for k in range(n_runs):
+                    print("bench_ndpe_node: %s, %s feed, run %d/%d ..." % (label, feed, k + 1, n_runs),
+                          file=sys.stderr, flush=True)
+                    r = one_run(path, args, args.seed + k, feed)
+                    print("  %.1f Hz (images %.1f Hz, rtf %.2f), latency p50 %.3f s p99 %.3f s, dropped %d/%d "
+                          "(node: mailbox %s, no tf %s), rss %.0f MB, cpu %.0f %%"
+                          % (r["estimate_hz"], r["image_hz"], r["realtime_factor"], r["latency_p50_s"],
+                             r["latency_p99_s"], r["dropped_frames"], r["images"], r["node_dropped"],
+                             r["node_no_pose"], r["rss_mb"], r["cpu_percent"]),
+                          file=sys.stderr, flush=True)
+                    runs.append(r)
+                by_feed[feed] = dict(summarise(runs), runs=runs)
             if path.startswith(tmp):
                 os.unlink(path)  # a vgg19 checkpoint is 0.5 GB
-            results[label] = dict(summarise(runs), model=info, runs=runs)
+            # The headline numbers are the first feed's; every feed's medians and runs under ``feeds``.
+            head = by_feed[feeds[0]]
+            results[label] = dict({k: v for k, v in head.items() if k != "runs"}, model=info, runs=head["runs"],
+                                  feed=feeds[0], feeds=by_feed)
         # After every timing run, in its own process: the evaluation does not share the CPU with them.
         accuracy, heldout_reason = measure_accuracy(models, heldout, not args.no_accuracy, args.precision,
                                                     args.accuracy_timeout, looked)
@@ -576,7 +617,10 @@ def main() -> int:
         "window_s": args.seconds,
         "warmup_s": args.warmup,
         "stack": "sim.launch dock:=true estimator:=ndpe camera:=true controller:=false realtime_factor:=1.0 "
-                 "(sim_node 30 Hz 848x800 mono8, stm32_sim, pbvs_node, ndpe_node)",
+                 "camera_replay:=N camera_rate:=HZ (sim_node 848x800 mono8, stm32_sim, pbvs_node, ndpe_node)",
+        "feeds": {f: {"camera_replay": FEEDS[f][0], "camera_hz": FEEDS[f][1],
+                      "runs": args.capacity_runs if f == "capacity" else args.runs} for f in feeds},
+        "headline_feed": feeds[0],
         "node_threads": "torch default (~threads 0)",
         "latency_clock": "latency_*: simulated time (the node's field); wall_latency_*: wall clock",
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
@@ -595,11 +639,13 @@ def main() -> int:
         a = accuracy.get(label)
         acc = (", pos RMSE %.3f m, yaw RMSE %.2f deg on %d held-out"
                % (a["overall"]["pos_rmse_m"], a["overall"]["yaw_rmse_deg"], a["n"])) if isinstance(a, dict) else ""
-        parts.append("%s %.1f Hz (latency p50 %.3f s p99 %.3f s, dropped %.0f%%, %.0f MB%s)"
+        other = "".join(", %s feed %.1f Hz" % (f, r["feeds"][f]["estimate_hz"]) for f in feeds[1:])
+        parts.append("%s %.1f Hz (latency p50 %.3f s p99 %.3f s, dropped %.0f%%, %.0f MB%s%s)"
                      % (label, r["estimate_hz"], r["latency_p50_s"], r["latency_p99_s"],
-                        100.0 * r["dropped_fraction"], r["rss_mb"], acc))
-    print("bench-ndpe [%d runs x %.0f s, sim 30 Hz]: %s -> %s"
-          % (args.runs, args.seconds, "; ".join(parts), os.path.relpath(args.output, _ROOT)))
+                        100.0 * r["dropped_fraction"], r["rss_mb"], other, acc))
+    print("bench-ndpe [%d runs x %.0f s, %s feed at %g Hz]: %s -> %s"
+          % (args.runs, args.seconds, feeds[0], FEEDS[feeds[0]][1], "; ".join(parts),
+             os.path.relpath(args.output, _ROOT)))
     return 0
 
 

@@ -4,6 +4,7 @@
 
      roslaunch usv_docking sim.launch [seed:=0] [camera:=true] [realtime_factor:=1.0]
                                       [start:="[6.0, 0.0, 0.0]"] [controller:=true] [dock:=false estimator:=oracle|open_loop|ndpe model:=PATH] [rviz:=false] [wind_speed:=-1]
+                                      [camera_rate:=-1] [camera_replay:=0]
                                       [ns:=/] [frame_prefix:=] [clock:=true] [port:=/tmp/usv_docking_sim/stm32]
 
      Drive it by hand: rosservice call /controller/set_mode MANUAL, then publish
@@ -24,6 +25,10 @@
   <arg name="port" default="/tmp/usv_docking_sim/stm32"/>
   <!-- Mean wind [m/s]; negative keeps config/sim_world.yaml's (3.36 m/s, the paper's trials). -->
   <arg name="wind_speed" default="-1"/>
+  <!-- Camera frame rate [Hz]; negative keeps config/sim_boat.yaml's (30). -->
+  <arg name="camera_rate" default="-1"/>
+  <!-- N > 0: render N frames, then loop them instead of rendering (bench-ndpe: the node's own rate). -->
+  <arg name="camera_replay" default="0"/>
   <arg name="controller" default="true"/>
   <arg name="rviz" default="false"/>
   <!-- The docking loop: an estimator + pbvs_node, the controller in AUTO, docking starts at once. -->
@@ -47,6 +52,8 @@
       <param name="frame_prefix" value="$(arg frame_prefix)"/>
       <param name="publish_clock" value="$(arg clock)"/>
       <param name="wind_speed" value="$(arg wind_speed)"/>
+      <param name="camera_rate" value="$(arg camera_rate)"/>
+      <param name="camera_replay" value="$(arg camera_replay)"/>
       <rosparam param="start_dock_relative" subst_value="true">$(arg start)</rosparam>
       <remap from="thrust" to="stm32_sim/applied"/>
     </node>

@@ -28,6 +28,8 @@ CASES = [
     ("controller_node", ["_rate_hz:=0"], "rate_hz"),
     ("sim_node", ["_realtime_factor:=-1"], "~realtime_factor must be >= 0"),
     ("sim_node", ["_boat_config:=/no/such/boat.yaml"], "boat.yaml"),
+    ("sim_node", ["_camera_rate:=0"], "~camera_rate must be > 0 Hz"),
+    ("sim_node", ["_camera_replay:=-2"], "~camera_replay must be >= 0 frames"),
     ("pbvs_node", ["_filter:={chi2_threshld: 3.0}"], "chi2_threshld"),
 ]
 

@@ -122,3 +122,21 @@ def test_measure_accuracy_without_heldout_does_not_fail(bench):
     assert acc["shipped"] == reason and "no held-out folder" in reason
     acc, reason = bench.measure_accuracy(models, ["/some/dir"], False, "fp32", 10.0)
     assert "--no-accuracy" in acc["shipped"]
+
+
+def test_backbone_entry_reports_every_feed(bench):
+    head = dict(_summary(29.9), dropped_fraction=0.0, feed="replay")
+    head["feeds"] = {"replay": dict(head), "render": dict(_summary(27.0)), "capacity": dict(_summary(55.0))}
+    e = bench.backbone_entry(head, {"arch": "resnet_lite", "size": 224}, "reason")
+    assert e["hz"] == 29.9 and e["feed"] == "replay" and e["dropped_fraction"] == 0.0
+    assert e["hz_rendered_feed"] == 27.0 and e["capacity_hz"] == 55.0
+    # A run with one feed only: the others are null, not missing.
+    e = bench.backbone_entry(_summary(20.0), {"arch": "vgg19", "size": 224}, "reason")
+    assert e["hz_rendered_feed"] is None and e["capacity_hz"] is None and e["feed"] == "render"
+
+
+def test_feeds_are_what_sim_launch_takes(bench):
+    assert set(bench.FEEDS) >= {"replay", "render", "capacity"}
+    assert bench.DEFAULT_FEEDS.split(",")[0] == "replay"
+    for replay, hz in bench.FEEDS.values():
+        assert replay >= 0 and hz > 0

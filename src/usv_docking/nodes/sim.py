@@ -35,7 +35,12 @@ Parameters
     unset or negative; gusts scale with it), ``~frame_prefix`` (str, ""; prepended to
     every frame id, for several boats on one master), ``~publish_clock`` (bool,
     true; false: a second boat's simulator on the same master follows the
-    ``/clock`` the first one publishes instead of pacing itself).
+    ``/clock`` the first one publishes instead of pacing itself),
+    ``~camera_rate`` (Hz, -1 = sim_boat.yaml's 30), ``~camera_replay`` (int,
+    0; N > 0: render the first N frames, then publish those again in a loop
+    instead of rendering, so that a consumer of the image stream, bench-ndpe's
+    ndpe_node, is measured without the renderer on the same cores; the images
+    then no longer follow the boat).
 Services
     ``~new_scene`` (std_srvs/Trigger): replace the world with the next seeded
     scene (seed + 1, + 2, ...: another dock, shoreline and look) with the
@@ -151,6 +156,20 @@ class SimNode:
         if wind >= 0.0:  # a trial's wind, overriding the YAML's mean (gusts scale with it)
             gust = world.wind.gust_std * (wind / world.wind.mean_speed) if world.wind.mean_speed > 0 else 0.3 * wind
             world = dataclasses.replace(world, wind=dataclasses.replace(world.wind, mean_speed=wind, gust_std=gust))
+        camera_rate = param("camera_rate", -1.0, float)
+        if camera_rate > 0.0 and math.isfinite(camera_rate):  # overriding sim_boat.yaml's camera.rate_hz
+            boat = dataclasses.replace(boat, camera=dataclasses.replace(boat.camera, rate_hz=camera_rate))
+        elif camera_rate != -1.0:
+            raise ConfigError("~camera_rate must be > 0 Hz (or -1: sim_boat.yaml's), got %r" % camera_rate)
+        # ~camera_replay N > 0: render the first N frames, then publish those again in a loop instead
+        # of rendering (the images stop following the boat). For measuring what consumes the image
+        # stream (bench-ndpe) without the renderer's CPU on the same cores: a camera driver's frame
+        # costs a copy, a rendered one ~12 ms.
+        self.replay = param("camera_replay", 0, int)
+        if self.replay < 0:
+            raise ConfigError("~camera_replay must be >= 0 frames (0: render every frame), got %r" % self.replay)
+        self.replay_frames: list = []
+        self.replay_next = 0
         scene = Scene.random(seed, world)
         relative = param("start_dock_relative", "")
         if relative != "":
@@ -319,7 +338,13 @@ class SimNode:
                 if sample is not None:  # None: a simulated USB dropout
                     self.publish_odometry(sample)
             if self.camera and self.sim.image_due():
-                t_img, img = self.sim.render_image()
+                if self.replay and len(self.replay_frames) >= self.replay:
+                    t_img, img = self.sim.take_image_slot(), self.replay_frames[self.replay_next]
+                    self.replay_next = (self.replay_next + 1) % self.replay
+                else:
+                    t_img, img = self.sim.render_image()
+                    if self.replay:
+                        self.replay_frames.append(img)
                 self.publish_image(t_img, img)
             if self.sim.t >= next_gt:
                 next_gt = self.sim.t + self.gt_period
