@@ -53,7 +53,9 @@ def trial_starts(n: int, seed: int = 2026):
 
 def for_json(trial):
     """A trial's record without its path and belief trace (those go to the plot and build/bench/)."""
-    return {k: v for k, v in trial.items() if k not in ("path", "trace", "estimates", "true_dock")}
+    from usv_docking.nodes.trial import outcome_record
+
+    return outcome_record(trial)
 
 
 def summarise(trials):

@@ -13,7 +13,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "src"))
 
 from usv_docking.geometry import Pose2D  # noqa: E402
-from usv_docking.nodes.trial import run_trial  # noqa: E402
+from usv_docking.nodes.trial import outcome_record, run_trial  # noqa: E402
 
 
 def test_trial_records_every_estimate_with_the_true_dock():
@@ -21,7 +21,7 @@ def test_trial_records_every_estimate_with_the_true_dock():
     with multiprocessing.get_context("spawn").Pool(1, maxtasksperchild=1) as pool:
         r = pool.apply(run_trial, (3, [5.0, 0.5, 0.2]), dict(
             estimator="oracle", timeout=60.0, realtime_factor=3.0, record_estimates=True))
-    assert r["success"], {k: v for k, v in r.items() if k not in ("path", "trace", "estimates")}
+    assert r["success"], outcome_record(r)
     est = r["estimates"]
     # Every estimate the filter took in was recorded (some may still be in flight at the end).
     assert len(est) >= r["accepted_estimates"] > 0
@@ -39,3 +39,5 @@ def test_trial_records_every_estimate_with_the_true_dock():
     assert est[0][7] > 0 and est[0][11] > 0 and est[0][15] > 0
     # The belief trace keeps the supervisor's whole reason.
     assert r["trace"] and all(isinstance(t[-1], str) for t in r["trace"])
+    assert set(outcome_record(r)).isdisjoint(("path", "trace", "estimates", "true_dock"))
+    assert outcome_record(r)["accepted_estimates"] == r["accepted_estimates"]

@@ -587,6 +587,38 @@ def test_a_back_out_that_gets_nowhere_gives_up_and_resumes():
     assert out.phase == FINAL and "backing out" not in out.reason and "to go" in out.reason
 
 
+def test_a_back_out_that_times_out_beyond_the_final_bounds_approaches_again():
+    # NDPE bench seed 117: a back-out against the wind slid the hull 1.9 m across the mouth in its
+    # 30 s; resumed committed at 65 deg off, it wedged again, and again, until the timeout.
+    s = started()
+    t = to_final(s)
+    boat = in_dock(-1.3, 0.25, math.radians(2.0))
+    s.update(t + 0.1, boat, fs())
+    assert "backing out" in stall(s, t + 0.2, boat, 3.1).reason
+    slid = in_dock(-1.4, 1.9, math.radians(-60.0))  # believed 1.9 m off the axis, 60 deg off its yaw
+    out = s.update(t + 20.0, slid, fs())
+    assert out.phase == FINAL and "backing out" in out.reason
+    out = s.update(t + 33.5, slid, fs())
+    assert out.phase == APPROACH and "back-out timed out 1.90 m off the axis" in out.reason
+    assert local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)
+
+
+def test_a_back_out_off_an_arm_that_ends_beyond_the_final_bounds_approaches_again():
+    # NDPE bench seed 117: backed 0.3 m off an arm's tip, 0.56 m off the (moved) axis; in again from
+    # there it wedged at once. Within the bounds it goes in again (the wedge test above).
+    s = started()
+    t = to_final(s)
+    yaw = math.radians(-35.0)
+    s.update(t + 0.1, in_dock(-2.4, 0.0, 0.0), fs())
+    outs = [s.update(t + 0.2 + 0.1 * k, in_dock(-1.3, 0.25, yaw), fs()) for k in range(32)]
+    assert sum("tip: dock belief moved" in o.reason for o in outs) == 1
+    moved = s.take_relocation()
+    frozen = fs(belief=moved, frozen=True)
+    out = s.update(t + 4.0, moved.compose(Pose2D.make(-1.61, 0.6, yaw)), frozen)
+    assert out.phase == APPROACH and "backed off the arm 0.60 m off the axis" in out.reason
+    assert not s.freeze_belief
+
+
 def test_a_second_stall_where_the_last_push_began_is_a_touch_at_once():
     # A hull on the back wall 13 deg off straightened a little on every push (7 cm of "progress"),
     # then settled back: pushed for 60 s, never touched.

@@ -32,6 +32,15 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+#: The bulky fields of a trial's result, left out of its one-line record (:func:`outcome_record`).
+BULKY_FIELDS = ("path", "trace", "estimates", "true_dock")
+
+
+def outcome_record(result: Dict) -> Dict:
+    """A trial's result without its path, belief trace and recorded estimates (the JSON line, bench rows)."""
+    return {k: v for k, v in result.items() if k not in BULKY_FIELDS}
+
+
 def run_trial(seed: int, start: List[float], estimator: str = "oracle", timeout: float = 120.0,
               realtime_factor: float = 1.0, camera: Optional[bool] = None, settle: float = 3.0,
               extra_args: Optional[List[str]] = None, wall_limit: float = 600.0,
@@ -205,7 +214,7 @@ def main(argv=None) -> int:
     else:
         print("docking_trial: FAILURE — no ground truth received (%s)" % r["outcome"])
     if a.json:
-        print(json.dumps({k: v for k, v in r.items() if k not in ("path", "trace", "estimates")}))
+        print(json.dumps(outcome_record(r)))
     return 0 if r["success"] else 1
 
 

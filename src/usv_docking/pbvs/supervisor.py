@@ -77,13 +77,15 @@ without touching the dock: P must lie outside the *commit line*, which is
 commit line, a lateral offset beyond ``final_max_lateral`` or a heading error
 beyond ``final_max_heading`` lasting ``final_misalign_time`` sends it back to
 APPROACH (turn, go back out to P, align again) instead of letting it hit the
-blocks. Past the commit line it can no longer turn safely and is committed.
+blocks. Past the commit line it can no longer turn safely and is committed,
+until a back-out (see ``_stall``): one that ends, or times out, beyond those
+same bounds sends it back to APPROACH instead of in again.
 
 Transitions (anything else raises :class:`SupervisorError`, an internal bug):
 IDLE -> SEARCH -> APPROACH -> ALIGN -> FINAL -> DOCKED in order; fall-backs
 ALIGN -> APPROACH (drifted beyond ``realign_radius`` from P, or aligned but
 beyond ``align_lateral_tol`` off the axis) and FINAL -> APPROACH (misaligned
-before the commit line); APPROACH / ALIGN / FINAL -> SEARCH (a long filter
+before the commit line, or at the end of a back-out past it); APPROACH / ALIGN / FINAL -> SEARCH (a long filter
 hold, see above); any -> ABORTED
 (:meth:`~DockingSupervisor.abort`, the filter holding longer than
 ``hold_abort_timeout``, ``search_timeout``, ``docking_timeout``, the belief
@@ -633,6 +635,9 @@ class DockingSupervisor:
             if self._backout_to is not None and b.x <= self._backout_to:
                 self._backout_since = self._backout_to = None  # backed off the arm: in again
                 self._progress.clear()
+                if misaligned:
+                    self._reapproach(t, predock, "backed off the arm", b, yaw_err)
+                    return
             elif self._backout_to is None and b.x < self.commit_x:
                 self._goto(t, APPROACH, "backed out of the mouth (%.2f m off the axis, heading error %.0f deg): "
                            "approaching the pre-dock point again" % (b.y, math.degrees(yaw_err)))
@@ -648,6 +653,9 @@ class DockingSupervisor:
             else:
                 self._backout_since = self._backout_to = None
                 self._progress.clear()
+                if misaligned:
+                    self._reapproach(t, predock, "back-out timed out", b, yaw_err)
+                    return
 
         final_x = c.final_goal_inset
         margin = area_margin(b, Pose2D.identity(), geo.hull, geo.dock)
@@ -667,6 +675,18 @@ class DockingSupervisor:
         self._goal = self._carrot(belief, b)
         self.reason = "FINAL: %.2f m to go, %.2f m off the axis, heading error %.1f deg%s" % (
             final_x - b.x, b.y, math.degrees(yaw_err), " (committed)" if b.x >= self.commit_x else "")
+
+    def _reapproach(self, t: float, predock: Pose2D, how: str, b: Pose2D, yaw_err: float) -> None:
+        """A back-out past the commit line ended beyond the misalignment bounds: approach again.
+
+        Before the commit line such an offset sends FINAL back to APPROACH; past it the hull is
+        committed to the mouth. A back-out ends that commitment, so going in again from there is
+        held to the same bounds (``final_max_lateral``, ``final_max_heading``): a hull that ends a
+        back-out 0.9-1.9 m off the axis, or 65 deg off, wedges again (bench seeds 111 and 117).
+        """
+        self._goto(t, APPROACH, "%s %.2f m off the axis, heading error %.0f deg: beyond the final approach's "
+                   "bounds, approaching the pre-dock point again" % (how, b.y, math.degrees(yaw_err)))
+        self._goal = predock
 
     def _stall(self, t: float, belief: Pose2D, world_T_base: Pose2D, b: Pose2D, to_go: float) -> bool:
         """FINAL past the commit line on a frozen belief: push, touch or back out. True if it set the goal.
