@@ -148,8 +148,11 @@ supervisor:
   # DOCKED holds its goal this much further in than the final goal: the hull
   # comes to rest short of a goal, and resting at the area's stern edge a gust
   # pushed it out (oracle, seed 112, wind 3.9 m/s: 2.8 cm astern of the area
-  # 3 s after DOCKED). Beyond the back wall in truth, the wall stops it.
-  docked_hold_inset: 0.15        # [m]
+  # 3 s after DOCKED). More than controller.yaml's arrival_radius (0.2 m), so
+  # the hull creeps on from where DOCKED is declared: at 0.15 m the goal lay
+  # inside that radius (NDPE seed 108 rested 1 cm astern). Beyond the back
+  # wall in truth, the wall stops it.
+  docked_hold_inset: 0.25        # [m]
   # SEARCH: turn in place (goal yaw search_yaw_step ahead, CCW) until the dock
   # is seen; false: command nothing.
   search_spin: true

@@ -145,7 +145,11 @@ def test_align_then_final_then_docked_with_goals():
     assert out.phase == DOCKED and "docked" in out.reason
     # DOCKED holds its goal further in, so a gust has room to push the hull back.
     hold = inset + s.config.docked_hold_inset
-    assert s.config.docked_hold_inset == pytest.approx(0.15)
+    # Further than the controller's arrival radius, inside which it stops: a hull DOCKED at the final
+    # goal itself still creeps on (at 0.15 m it did not: NDPE seed 108 rested 1 cm astern of the area).
+    with open(os.path.join(ROOT, "config", "controller.yaml")) as f:
+        arrival = yaml.safe_load(f)["arrival_radius"]
+    assert s.config.docked_hold_inset > arrival
     assert local(out.goal) == pytest.approx((hold, 0.0, 0.0), abs=1e-9)
     phases = [(tr.from_phase, tr.to_phase) for tr in s.transitions]
     assert phases == [(IDLE, SEARCH), (SEARCH, APPROACH), (APPROACH, ALIGN), (ALIGN, FINAL), (FINAL, DOCKED)]

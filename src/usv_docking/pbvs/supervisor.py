@@ -241,9 +241,10 @@ class SupervisorConfig:
                                        math.pi, lo_open=True)
     docked_dwell: float = config_param(1.0, "s", "DOCKED conditions must hold this long", 0.0, 60.0)
     docked_hold_inset: float = config_param(
-        0.15, "m", "DOCKED holds its goal this much further into the dock than the final goal: the controller "
-        "stops short of a goal, and a hull that came to rest at the area's stern edge would have no room left for "
-        "a gust to push it back (the back wall stops it if the belief puts the goal beyond)", 0.0, 0.5)
+        0.25, "m", "DOCKED holds its goal this much further into the dock than the final goal: the controller "
+        "stops within its arrival radius (0.2 m) of a goal, so from where DOCKED is declared the hull creeps on; one "
+        "that came to rest at the area's stern edge would have no room left for a gust to push it back (the back "
+        "wall stops it if the belief puts the goal beyond)", 0.0, 0.5)
     search_spin: bool = config_param(True, "-", "SEARCH turns the boat in place to bring the dock into view")
     search_yaw_step: float = config_param(0.5, "rad", "SEARCH goal yaw this far ahead of the boat's (CCW)", -math.pi,
                                     math.pi)
