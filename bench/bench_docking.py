@@ -204,7 +204,9 @@ def main(argv=None):
     # The paths are not kept in the JSON: with --merge this invocation's methods get their own plot.
     plot(results, os.path.join(ROOT, "bench", "results", a.out + ("_" + "_".join(results) if kept else "")
                                + "_trajectories.png"))
-    out = {"methods": methods,
+    from usv_docking.hostinfo import machine_description
+
+    out = {"methods": methods, "machine": machine_description(),
            "trials": a.trials, "starts": starts, "wall_s": time.monotonic() - t0,
            "ndpe_model": _model_info(a.model or os.path.join(ROOT, "models", "ndpe.pt")) if "ndpe" in results else None,
            "success_rule": "footprint inside 1.5x1.5 m area, heading error <= 20 deg, <= 120 s, no contact > 0.5 m/s"}

@@ -60,7 +60,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import signal
 import statistics
 import subprocess
@@ -73,6 +72,7 @@ from typing import Any, Dict, List, Optional, Tuple
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(_ROOT, "src"))
 
+from usv_docking.hostinfo import machine_description  # noqa: E402
 from usv_docking.nodes.trial import free_port  # noqa: E402
 
 DEFAULT_OUTPUT = os.path.join(_ROOT, "bench", "results", "ndpe_node.json")
@@ -623,7 +623,7 @@ def main() -> int:
         "headline_feed": feeds[0],
         "node_threads": "torch default (~threads 0)",
         "latency_clock": "latency_*: simulated time (the node's field); wall_latency_*: wall clock",
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
+        "machine": machine_description(),
         "wall_s": round(time.monotonic() - wall0, 1),
         "unix_time": time.time(),
         "models": results,

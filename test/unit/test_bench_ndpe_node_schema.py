@@ -140,3 +140,12 @@ def test_feeds_are_what_sim_launch_takes(bench):
     assert bench.DEFAULT_FEEDS.split(",")[0] == "replay"
     for replay, hz in bench.FEEDS.values():
         assert replay >= 0 and hz > 0
+
+
+def test_machine_description_names_the_inference_relevant_flags():
+    from usv_docking.hostinfo import INFERENCE_FLAGS, machine_description
+
+    d = machine_description()
+    assert {"cpu_model", "cpu_flags", "native_bf16", "cpus", "python"} <= set(d)
+    assert isinstance(d["native_bf16"], bool) and set(d["cpu_flags"]) <= set(INFERENCE_FLAGS)
+    assert json.loads(json.dumps(d)) == d
