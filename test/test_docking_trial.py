@@ -4,6 +4,7 @@ replaying the DockFilter offline."""
 
 from __future__ import annotations
 
+import bisect
 import math
 import multiprocessing
 import os
@@ -28,12 +29,27 @@ def test_trial_records_every_estimate_with_the_true_dock():
     assert all(len(e) == 16 and all(math.isfinite(v) for v in e) for e in est)
     stamps = [e[0] for e in est]
     assert stamps == sorted(stamps)
-    # The oracle's relative pose is the truth plus noise: the first one is near the start pose.
-    first = Pose2D.make(*est[0][4:7])
-    assert math.hypot(first.x - 5.0, first.y - 0.5) < 0.5 and abs(first.yaw - 0.2) < 0.2
-    # The true dock is in the simulator's frame, the path's: the boat ends in the dock.
+    # The recording is enough to score estimates against the truth: the true boat at an estimate's
+    # stamp (the path, interpolated) and the true dock give the true relative pose, and the
+    # oracle's is that plus noise. (When the recording starts depends on the machine's load.)
     dock = Pose2D.make(*r["true_dock"])
-    end = Pose2D.make(*r["path"][-1][1:4])
+    path = r["path"]
+    times = [p[0] for p in path]
+    errors = []
+    for e in est:
+        i = bisect.bisect_left(times, e[0])
+        if 0 < i < len(path):
+            a, b = path[i - 1], path[i]
+            f = (e[0] - a[0]) / (b[0] - a[0])
+            boat = Pose2D.make(a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2]),
+                               a[3] + f * math.atan2(math.sin(b[3] - a[3]), math.cos(b[3] - a[3])))
+            truth = boat.inverse().compose(dock)
+            errors.append(math.hypot(e[4] - truth.x, e[5] - truth.y))
+    assert len(errors) > 0.5 * len(est)
+    print("median relative-pose error %.3f m over %d estimates" % (sorted(errors)[len(errors) // 2], len(errors)))
+    assert sorted(errors)[len(errors) // 2] < 0.3, sorted(errors)[len(errors) // 2]
+    # The boat ends in the dock (the simulator's frame, the path's).
+    end = Pose2D.make(*path[-1][1:4])
     assert math.hypot(end.x - dock.x, end.y - dock.y) < 1.5
     # The covariance is that of `relative`: positive on the diagonal.
     assert est[0][7] > 0 and est[0][11] > 0 and est[0][15] > 0
