@@ -32,6 +32,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "src"))
 
 from usv_docking.geometry import Pose2D  # noqa: E402
+from usv_docking.hostinfo import machine_description  # noqa: E402
+from usv_docking.nodes.trial import outcome_record  # noqa: E402
 
 
 def trial_starts(n: int, seed: int = 2026):
@@ -53,8 +55,6 @@ def trial_starts(n: int, seed: int = 2026):
 
 def for_json(trial):
     """A trial's record without its path and belief trace (those go to the plot and build/bench/)."""
-    from usv_docking.nodes.trial import outcome_record
-
     return outcome_record(trial)
 
 
@@ -204,8 +204,6 @@ def main(argv=None):
     # The paths are not kept in the JSON: with --merge this invocation's methods get their own plot.
     plot(results, os.path.join(ROOT, "bench", "results", a.out + ("_" + "_".join(results) if kept else "")
                                + "_trajectories.png"))
-    from usv_docking.hostinfo import machine_description
-
     out = {"methods": methods, "machine": machine_description(),
            "trials": a.trials, "starts": starts, "wall_s": time.monotonic() - t0,
            "ndpe_model": _model_info(a.model or os.path.join(ROOT, "models", "ndpe.pt")) if "ndpe" in results else None,

@@ -581,12 +581,18 @@ def test_a_wedge_that_cannot_tell_the_side_backs_out_to_the_commit_line_and_appr
     assert local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)
 
 
-def test_a_back_out_that_gets_nowhere_gives_up_and_resumes():
+def _backing_out_on_the_axis():
+    """A supervisor in FINAL whose boat, hardly turned, has just begun a back-out at the mouth: (s, t, boat)."""
     s = started()
     t = to_final(s)
     boat = in_dock(-1.3, 0.25, math.radians(2.0))
     s.update(t + 0.1, boat, fs())
     assert "backing out" in stall(s, t + 0.2, boat, 3.1).reason
+    return s, t, boat
+
+
+def test_a_back_out_that_gets_nowhere_gives_up_and_resumes():
+    s, t, boat = _backing_out_on_the_axis()
     out = stall(s, t + 3.4, boat, 30.2)
     assert out.phase == FINAL and "backing out" not in out.reason and "to go" in out.reason
 
@@ -594,11 +600,7 @@ def test_a_back_out_that_gets_nowhere_gives_up_and_resumes():
 def test_a_back_out_that_times_out_beyond_the_final_bounds_approaches_again():
     # NDPE bench seed 117: a back-out against the wind slid the hull 1.9 m across the mouth in its
     # 30 s; resumed committed at 65 deg off, it wedged again, and again, until the timeout.
-    s = started()
-    t = to_final(s)
-    boat = in_dock(-1.3, 0.25, math.radians(2.0))
-    s.update(t + 0.1, boat, fs())
-    assert "backing out" in stall(s, t + 0.2, boat, 3.1).reason
+    s, t, _boat = _backing_out_on_the_axis()
     slid = in_dock(-1.4, 1.9, math.radians(-60.0))  # believed 1.9 m off the axis, 60 deg off its yaw
     out = s.update(t + 20.0, slid, fs())
     assert out.phase == FINAL and "backing out" in out.reason

@@ -633,30 +633,25 @@ class DockingSupervisor:
             self._misaligned_since = None
 
         if self._backout_since is not None:
-            if self._backout_to is not None and b.x <= self._backout_to:
-                self._backout_since = self._backout_to = None  # backed off the arm: in again
-                self._progress.clear()
-                if misaligned:
-                    self._reapproach(t, predock, "backed off the arm", b, yaw_err)
-                    return
-            elif self._backout_to is None and b.x < self.commit_x:
+            backed_off = self._backout_to is not None and b.x <= self._backout_to
+            if not backed_off and self._backout_to is None and b.x < self.commit_x:
                 self._goto(t, APPROACH, "backed out of the mouth (%.2f m off the axis, heading error %.0f deg): "
                            "approaching the pre-dock point again" % (b.y, math.degrees(yaw_err)))
                 self._goal = predock
                 return
-            elif t - self._backout_since <= c.backout_timeout:
+            if not backed_off and t - self._backout_since <= c.backout_timeout:
                 # Astern along the hull's own heading: inside the controller's arrival radius, so it
                 # creeps back (max_reverse_speed) holding its yaw.
                 self._goal = world_T_base.compose(Pose2D(-c.backout_distance, 0.0, 0.0))
                 to = self.commit_x if self._backout_to is None else self._backout_to
                 self.reason = "FINAL: wedged at the mouth, backing out (%.2f m to go back)" % (b.x - to)
                 return
-            else:
-                self._backout_since = self._backout_to = None
-                self._progress.clear()
-                if misaligned:
-                    self._reapproach(t, predock, "back-out timed out", b, yaw_err)
-                    return
+            # Backed off the arm, or the back-out timed out: in again, within the final bounds.
+            self._backout_since = self._backout_to = None
+            self._progress.clear()
+            if misaligned:
+                self._reapproach(t, predock, "backed off the arm" if backed_off else "back-out timed out", b, yaw_err)
+                return
 
         final_x = c.final_goal_inset
         margin = area_margin(b, Pose2D.identity(), geo.hull, geo.dock)
