@@ -12,7 +12,8 @@ the same N starts, seeds and winds.
 
 Writes bench/results/docking.json and bench/results/docking_trajectories.png;
 the last line printed is the summary. Each trial's belief trace (every 0.5 s)
-goes to build/bench/NAME_METHOD_traces.json; ``--record-estimates`` also keeps
+and its events (every change of phase or of what FINAL is doing, with the
+supervisor's reason and the true pose) go to build/bench/NAME_METHOD_traces.json; ``--record-estimates`` also keeps
 every dock estimate and the true dock in build/bench/NAME_METHOD_estimates.json.
 """
 
@@ -33,7 +34,7 @@ sys.path.insert(0, os.path.join(ROOT, "src"))
 
 from usv_docking.geometry import Pose2D  # noqa: E402
 from usv_docking.hostinfo import machine_description  # noqa: E402
-from usv_docking.nodes.trial import outcome_record  # noqa: E402
+from usv_docking.nodes.trial import RULE_COUNTS, outcome_record  # noqa: E402
 
 
 def trial_starts(n: int, seed: int = 2026):
@@ -70,6 +71,9 @@ def summarise(trials):
         "contacts_over_limit": sum(t.get("contacts_over_limit", 0) for t in trials),
         "accepted_estimates": sum(t.get("accepted_estimates", 0) for t in trials),
         "rejected_estimates": sum(t.get("rejected_estimates", 0) for t in trials),
+        # How often the recovery rules fired, and in how many trials (from each trial's events).
+        "rule_firings": {k: sum(t.get(k, 0) for t in trials) for k in RULE_COUNTS},
+        "trials_with": {k: sum(1 for t in trials if t.get(k, 0)) for k in RULE_COUNTS},
     }
 
 
@@ -187,7 +191,12 @@ def main(argv=None):
         trace_dir = os.path.join(ROOT, "build", "bench")
         os.makedirs(trace_dir, exist_ok=True)
         with open(os.path.join(trace_dir, "%s_%s_traces.json" % (a.out, method)), "w") as f:
-            json.dump({str(t["seed"]): t.get("trace", []) for t in per}, f)
+            json.dump({"format": "per seed: trace = [t, phase, believed heading error deg, true heading error "
+                                 "deg, true x, y in the dock frame, reason] every 0.5 s; events = [t, phase, "
+                                 "reason, true x, y, heading error deg] at every change of phase or of the "
+                                 "reason's wording (numbers aside)",
+                       "trials": {str(t["seed"]): {"trace": t.get("trace", []), "events": t.get("events", [])}
+                                  for t in per}}, f)
         if a.record_estimates:
             with open(os.path.join(trace_dir, "%s_%s_estimates.json" % (a.out, method)), "w") as f:
                 json.dump({"format": "per seed: estimates = [stamp, world x, y, yaw, relative x, y, yaw, "

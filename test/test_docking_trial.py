@@ -14,7 +14,38 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "src"))
 
 from usv_docking.geometry import Pose2D  # noqa: E402
-from usv_docking.nodes.trial import outcome_record, run_trial  # noqa: E402
+from usv_docking.nodes.trial import RULE_COUNTS, event_counts, outcome_record, reason_kind, run_trial  # noqa: E402
+
+
+def test_reason_kind_blanks_the_numbers_only():
+    assert reason_kind("FINAL: 1.20 m to go, -0.05 m off the axis, heading error 3.1 deg") == \
+        reason_kind("FINAL: 0.90 m to go, 0.10 m off the axis, heading error -12.0 deg")
+    assert reason_kind("FINAL: 1.20 m to go, 0.05 m off the axis, heading error 3.1 deg (committed)") != \
+        reason_kind("FINAL: 1.20 m to go, 0.05 m off the axis, heading error 3.1 deg")
+    assert reason_kind("") == "" and reason_kind(None) == ""
+
+
+def test_event_counts_count_each_rule_once_per_firing():
+    ev = [[0.0, "SEARCH", "started: searching for the dock"],
+          [2.0, "APPROACH", "dock found at (1.00, 2.00, 3 deg): approaching the pre-dock point"],
+          [9.0, "ALIGN", "at the pre-dock point (0.30 m): turning onto the dock axis"],
+          [12.0, "FINAL", "aligned (heading error 2.0 deg, 0.05 m off the axis): going in"],
+          [13.0, "FINAL", "FINAL: 3.00 m to go, 0.05 m off the axis, heading error 2.0 deg"],
+          # one back-out: its first cycle and the cycles after it are worded differently
+          [20.0, "FINAL", "FINAL: no progress for 3.0 s with 1.40 m to go: wedged at the mouth, backing out; "
+                          "a side on the left arm's tip: dock belief moved 0.30 m across"],
+          [20.1, "FINAL", "FINAL: wedged at the mouth, backing out (0.29 m to go back)"],
+          [24.0, "APPROACH", "backed off the arm 0.60 m off the axis, heading error 5 deg: beyond the final "
+                             "approach's bounds, approaching the pre-dock point again"],
+          [30.0, "FINAL", "aligned (heading error 1.0 deg, 0.02 m off the axis): going in"],
+          [40.0, "FINAL", "FINAL: no progress for 3.0 s with 0.20 m to go: pushing in"],
+          [41.0, "FINAL", "FINAL: 0.10 m to go, 0.02 m off the axis, heading error 1.0 deg (committed)"],
+          [42.0, "FINAL", "FINAL: no progress for 3.0 s with 0.10 m to go: pushing in"],
+          [45.0, "DOCKED", "docked: footprint 0.20 m inside the area, heading error 1.0 deg"]]
+    c = event_counts(ev)
+    assert c == {"back_outs": 1, "push_ins": 2, "reapproaches": 1, "searches": 1}
+    assert set(c) == set(RULE_COUNTS)
+    assert event_counts([]) == dict.fromkeys(RULE_COUNTS, 0)
 
 
 def test_trial_records_every_estimate_with_the_true_dock():
@@ -55,5 +86,14 @@ def test_trial_records_every_estimate_with_the_true_dock():
     assert est[0][7] > 0 and est[0][11] > 0 and est[0][15] > 0
     # The belief trace keeps the supervisor's whole reason.
     assert r["trace"] and all(isinstance(t[-1], str) for t in r["trace"])
-    assert set(outcome_record(r)).isdisjoint(("path", "trace", "estimates", "true_dock"))
+    # The events: every phase change with the reason it was made for and the true pose then.
+    ev = r["events"]
+    assert ev[0][1] in ("IDLE", "SEARCH")  # (the trial's subscriber may join after the start)
+    assert "DOCKED" in [e[1] for e in ev]
+    assert [p for i, p in enumerate(e[1] for e in ev) if i == 0 or p != ev[i - 1][1]] == r["phases"]
+    assert all(len(e) == 6 and e[0] > 0 for e in ev)
+    docked = next(e for e in ev if e[1] == "DOCKED")
+    assert docked[2].startswith("docked:") and abs(docked[4]) < 0.75, docked
+    assert all(isinstance(r[k], int) for k in RULE_COUNTS)
+    assert set(outcome_record(r)).isdisjoint(("path", "trace", "events", "estimates", "true_dock"))
     assert outcome_record(r)["accepted_estimates"] == r["accepted_estimates"]

@@ -15,6 +15,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -33,7 +34,46 @@ def free_port() -> int:
 
 
 #: The bulky fields of a trial's result, left out of its one-line record (:func:`outcome_record`).
-BULKY_FIELDS = ("path", "trace", "estimates", "true_dock")
+BULKY_FIELDS = ("path", "trace", "events", "estimates", "true_dock")
+
+_NUMBER = re.compile(r"[-+]?\d+(?:\.\d+)?")
+
+
+def reason_kind(reason: str) -> str:
+    """The supervisor's reason with its numbers blanked: what it says, not how far.
+
+    ``"FINAL: 1.20 m to go, ..."`` and ``"FINAL: 0.90 m to go, ..."`` are one kind;
+    a new kind is a transition or a change of what FINAL is doing (backing out, pushing in).
+    """
+    return _NUMBER.sub("#", reason or "")
+
+
+#: The per-trial counts :func:`event_counts` gives (each also a key of the trial's result).
+RULE_COUNTS = ("back_outs", "push_ins", "reapproaches", "searches")
+
+
+def event_counts(events: List) -> Dict[str, int]:
+    """How often the recovery rules fired in one trial, from its ``events`` ([t, phase, reason, ...]).
+
+    ``back_outs``: wedged at the mouth, backing out; ``push_ins``: no progress, pushing in;
+    ``reapproaches``: sent back to APPROACH after FINAL began (any of the rules that do it);
+    ``searches``: times the dock was (re)searched for.
+    """
+    c = dict.fromkeys(RULE_COUNTS, 0)
+    prev, prev_reason = None, ""
+    for e in events:
+        phase, reason = e[1], e[2] or ""
+        # A rule's first cycle and the cycles after it word the reason differently: count entries.
+        if "backing out" in reason and "backing out" not in prev_reason:
+            c["back_outs"] += 1
+        if "pushing in" in reason and "pushing in" not in prev_reason:
+            c["push_ins"] += 1
+        if phase == "APPROACH" and prev == "FINAL":
+            c["reapproaches"] += 1
+        if phase == "SEARCH" and prev != "SEARCH":
+            c["searches"] += 1
+        prev, prev_reason = phase, reason
+    return c
 
 
 def outcome_record(result: Dict) -> Dict:
@@ -90,7 +130,8 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_esti
              DockingState.PHASE_FINAL: "FINAL", DockingState.PHASE_DOCKED: "DOCKED",
              DockingState.PHASE_ABORTED: "ABORTED"}
     lock = threading.Lock()
-    st: Dict = {"phases": [], "contacts": [], "path": [], "trace": [], "state": None, "estimates": []}
+    st: Dict = {"phases": [], "contacts": [], "path": [], "trace": [], "events": [], "state": None,
+                "estimates": []}
     wall0 = time.monotonic()
     while True:  # the master comes up with roslaunch
         try:
@@ -106,6 +147,17 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_esti
             st["state"] = m
             if not st["phases"] or st["phases"][-1] != names[m.phase]:
                 st["phases"].append(names[m.phase])
+            # Every change of phase or of what the phase is doing, with its reason (published in the
+            # cycle it happened) and where the boat truly was in the dock frame.
+            kind = (m.phase, reason_kind(m.reason))
+            if st.get("kind") != kind:
+                st["kind"] = kind
+                truth, dock = st.get("truth"), st.get("dock")
+                where = [None, None, None]
+                if truth is not None and dock is not None:
+                    rel = relative_pose(dock, truth[1])
+                    where = [round(rel.x, 2), round(rel.y, 2), round(math.degrees(-rel.yaw), 1)]
+                st["events"].append([round(m.header.stamp.to_sec(), 2), names[m.phase], m.reason] + where)
 
     def on_truth(m):
         with lock:
@@ -166,7 +218,8 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_esti
               "contacts_over_limit": sum(1 for c in st["contacts"] if c > CONTACT_LIMIT),
               "accepted_estimates": state.accepted_estimates if state else 0,
               "rejected_estimates": state.rejected_estimates if state else 0,
-              "path": st["path"], "trace": st["trace"], "wall_s": time.monotonic() - wall0}
+              "path": st["path"], "trace": st["trace"], "events": st["events"], "wall_s": time.monotonic() - wall0}
+    result.update(event_counts(st["events"]))
     if record_estimates:
         result.update(estimates=st["estimates"], true_dock=list(dock) if dock is not None else None)
     if truth is not None and dock is not None:
