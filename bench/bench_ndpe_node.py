@@ -30,10 +30,14 @@ pass, then for ``--seconds`` of wall time records:
   the node's XML-RPC ``getPid``; ``cpu_percent``: utime + stime of the node
   over the window, in % of one core.
 
-Models: ``--backbones`` (default vgg19, resnet_lite, mobilenet_lite; random
+Models: ``--backbones`` (default vgg19, vgg19:int8, resnet_lite, mobilenet_lite; random
 init at ``--size`` px, default 224 = the paper's: speed does not depend on
 the weights), each written as a checkpoint by a child process, plus
-``models/ndpe.pt`` when it exists (``--no-shipped`` leaves it out). Each is
+``models/ndpe.pt`` when it exists (``--no-shipped`` leaves it out) and, as
+``shipped_int8``, the same calibrated for int8 (``--no-shipped-int8``). A
+``NAME:int8`` model (JSON key ``NAME_int8``) carries an int8 calibration on
+``--int8-images`` simulator frames (:mod:`usv_docking.ndpe.quantize`), so the
+node runs its backbone in int8; the JSON says each model's ``precision``. Each is
 run ``--runs`` times (default 3); the JSON reports the median over runs and
 every run. ndpe_node runs as sim.launch starts it (``~threads`` 0 = torch's
 default, MC samples from the checkpoint). Writes ``bench/results/ndpe_node.json``
@@ -77,7 +81,7 @@ from usv_docking.nodes.trial import free_port  # noqa: E402
 
 DEFAULT_OUTPUT = os.path.join(_ROOT, "bench", "results", "ndpe_node.json")
 SHIPPED = os.path.join(_ROOT, "models", "ndpe.pt")
-DEFAULT_BACKBONES = "vgg19,resnet_lite,mobilenet_lite"
+DEFAULT_BACKBONES = "vgg19,vgg19:int8,resnet_lite,mobilenet_lite"
 NODE = "/estimator"
 #: Held-out dataset folders (relative to the repo root) evaluated by default, those that exist.
 DEFAULT_HELDOUT = ("data/sim_heldout", "data/sim_heldout_new", "data/sim_heldout_dock")
@@ -99,8 +103,19 @@ def _percentile(v: List[float], q: float) -> float:
 # Checkpoints (child process: torch and a vgg19 stay out of the parent)
 
 
-def make_checkpoint(name: str, path: str, size: int, mc_samples: int) -> Dict[str, Any]:
-    """A random-init checkpoint of backbone ``name`` (default kwargs) at ``size`` px input."""
+def _precision_of(ck: Dict[str, Any]) -> str:
+    """What ndpe_node's ``~precision auto`` runs this checkpoint in on this CPU."""
+    from usv_docking.ndpe.infer import cpu_has_native_bf16
+
+    return "int8" if ck.get("int8") else ("bf16" if cpu_has_native_bf16() else "fp32")
+
+
+def make_checkpoint(name: str, path: str, size: int, mc_samples: int, int8_images: int = 0) -> Dict[str, Any]:
+    """A random-init checkpoint of backbone ``name`` (default kwargs) at ``size`` px input.
+
+    ``int8_images`` > 0: calibrated for int8 on that many simulator frames
+    (:func:`usv_docking.ndpe.quantize.simulator_images`), so ndpe_node runs it in int8.
+    """
     import torch
 
     from usv_docking.ndpe.checkpoint import LabelStats, make_checkpoint, save_checkpoint
@@ -111,9 +126,31 @@ def make_checkpoint(name: str, path: str, size: int, mc_samples: int) -> Dict[st
     model = build_model(name).eval()
     ck = make_checkpoint(model, name, {}, LabelStats((3.3, 0.0, 0.0), (2.0, 1.0, 0.5)), PreprocessParams(size=size),
                          {"note": "random init, bench/bench_ndpe_node.py"}, uncertainty={"samples": mc_samples})
+    if int8_images > 0:
+        ck["int8"] = _simulator_calibration(model, PreprocessParams(size=size), int8_images)
     save_checkpoint(ck, path)
     return {"model_id": ck["model_id"], "params_m": round(count_parameters(model) / 1e6, 3),
-            "preprocess": dict(ck["preprocess"])}
+            "preprocess": dict(ck["preprocess"]), "precision": _precision_of(ck)}
+
+
+def _simulator_calibration(model: Any, params: Any, n: int) -> Dict[str, Any]:
+    from usv_docking.ndpe.infer import _Backbone
+    from usv_docking.ndpe.preprocess import crop_resize
+    from usv_docking.ndpe.quantize import calibrate, simulator_images
+
+    cal = calibrate(_Backbone(model), params, (crop_resize(f, params) for f in simulator_images(n)))
+    cal.update(data="simulator", seed=0)
+    return cal
+
+
+def quantize_checkpoint(src: str, dst: str, n: int) -> Dict[str, Any]:
+    """``src`` calibrated for int8 on ``n`` simulator frames (what ``ndpe_quantize --sim`` does), into ``dst``."""
+    from usv_docking.ndpe.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
+
+    ck = load_checkpoint(src)
+    model, _, params = model_from_checkpoint(ck, src)
+    save_checkpoint(dict(ck, int8=_simulator_calibration(model, params, n)), dst)
+    return describe_checkpoint(dst)
 
 
 def describe_checkpoint(path: str) -> Dict[str, Any]:
@@ -122,7 +159,7 @@ def describe_checkpoint(path: str) -> Dict[str, Any]:
     ck = load_checkpoint(path)
     return {"model_id": ck["model_id"], "arch": ck["arch"]["name"], "size": ck["preprocess"]["size"],
             "mc_samples": int((ck.get("uncertainty") or {}).get("samples", 16)),
-            "preprocess": dict(ck["preprocess"])}
+            "preprocess": dict(ck["preprocess"]), "precision": _precision_of(ck)}
 
 
 def evaluate_accuracy(path: str, dirs: List[str], precision: str) -> Dict[str, Any]:
@@ -417,6 +454,9 @@ def backbone_entry(summary: Dict[str, Any], info: Dict[str, Any], accuracy: Any,
         "arch": info.get("arch"),
         "weights": info.get("weights"),
         "model_id": info.get("model_id"),
+        # What the node ran it in (~precision auto): int8 for a calibrated checkpoint, else bf16 / fp32.
+        "precision": info.get("precision"),
+        "int8_calibration": info.get("int8_calibration"),
         "input": input_description(preprocess),
     }
     if isinstance(accuracy, dict):
@@ -508,8 +548,13 @@ def measure_accuracy(models: List[Tuple[str, str, Dict[str, Any]]], dirs: List[s
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--backbones", default=DEFAULT_BACKBONES, help="random-init backbones [%(default)s]")
+    p.add_argument("--backbones", default=DEFAULT_BACKBONES,
+                   help="random-init backbones; NAME:int8 = calibrated for int8 (JSON key NAME_int8) [%(default)s]")
     p.add_argument("--no-shipped", action="store_true", help="leave out models/ndpe.pt even if it exists")
+    p.add_argument("--no-shipped-int8", action="store_true",
+                   help="leave out shipped_int8 (models/ndpe.pt calibrated for int8 on simulator frames)")
+    p.add_argument("--int8-images", type=int, default=64,
+                   help="simulator frames the int8 variants are calibrated on [%(default)s]")
     p.add_argument("--size", type=int, default=224, help="input size of the random-init checkpoints [%(default)s]")
     p.add_argument("--mc-samples", type=int, default=16, help="MC-dropout samples in those checkpoints [%(default)s]")
     p.add_argument("--seconds", type=float, default=20.0, help="measured window per run, wall [%(default)s]")
@@ -527,17 +572,19 @@ def main() -> int:
                    help="held-out dataset folders for the accuracy of trained checkpoints "
                         "[those of %s that exist]" % ", ".join(DEFAULT_HELDOUT))
     p.add_argument("--no-accuracy", action="store_true", help="do not evaluate accuracy on the held-out set")
-    p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"],
+    p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "int8"],
                    help="inference precision of the accuracy evaluation [%(default)s: as ndpe_node loads a model]")
     p.add_argument("--accuracy-timeout", type=float, default=3600.0,
                    help="limit of one accuracy evaluation [%(default)s s]")
-    if len(sys.argv) > 1 and sys.argv[1] in ("--measure", "--make-checkpoint", "--describe", "--accuracy"):
+    if len(sys.argv) > 1 and sys.argv[1] in ("--measure", "--make-checkpoint", "--describe", "--accuracy", "--quantize"):
         mode = sys.argv[1]
         if mode == "--accuracy":
             print(json.dumps(evaluate_accuracy(sys.argv[2], sys.argv[4:], sys.argv[3])))
         elif mode == "--make-checkpoint":
-            name, path, size, mc = sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5])
-            print(json.dumps(make_checkpoint(name, path, size, mc)))
+            name, path, size, mc, n8 = sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6])
+            print(json.dumps(make_checkpoint(name, path, size, mc, n8)))
+        elif mode == "--quantize":
+            print(json.dumps(quantize_checkpoint(sys.argv[2], sys.argv[3], int(sys.argv[4]))))
         elif mode == "--describe":
             print(json.dumps(describe_checkpoint(sys.argv[2])))
         else:
@@ -547,6 +594,12 @@ def main() -> int:
     args = p.parse_args()
     if args.seconds <= 0 or args.runs < 1 or args.warmup < 0:
         p.error("--seconds and --runs must be positive, --warmup >= 0")
+    specs = []
+    for b in [b.strip() for b in args.backbones.split(",") if b.strip()]:
+        name, _, variant = b.partition(":")
+        if variant not in ("", "int8"):
+            p.error("--backbones: %r: the only variant is NAME:int8" % b)
+        specs.append((name, variant == "int8"))
     feeds = [f.strip() for f in args.feeds.split(",") if f.strip()]
     if not feeds or any(f not in FEEDS for f in feeds):
         p.error("--feeds: a comma-separated list of %s" % ", ".join(FEEDS))
@@ -569,17 +622,28 @@ def main() -> int:
     wall0 = time.monotonic()
     try:
         models: List[Tuple[str, str, Dict[str, Any]]] = []
-        for name in [b.strip() for b in args.backbones.split(",") if b.strip()]:
-            path = os.path.join(tmp, name + ".pt")
-            info = _child(["--make-checkpoint", name, path, str(args.size), str(args.mc_samples)])
-            preprocess[name] = info.pop("preprocess", None)
+        for spec in specs:
+            name, int8 = spec
+            label = name + ("_int8" if int8 else "")
+            path = os.path.join(tmp, label + ".pt")
+            info = _child(["--make-checkpoint", name, path, str(args.size), str(args.mc_samples),
+                           str(args.int8_images if int8 else 0)])
+            preprocess[label] = info.pop("preprocess", None)
             info.update(arch=name, size=args.size, mc_samples=args.mc_samples, weights="random init")
-            models.append((name, path, info))
+            if int8:
+                info["int8_calibration"] = "%d simulator frames" % args.int8_images
+            models.append((label, path, info))
         if os.path.exists(SHIPPED) and not args.no_shipped:
             info = _child(["--describe", SHIPPED])
             preprocess["shipped"] = info.pop("preprocess", None)
             info.update(weights="models/ndpe.pt")
             models.append(("shipped", SHIPPED, info))
+            if not args.no_shipped_int8:
+                path = os.path.join(tmp, "shipped_int8.pt")
+                info = _child(["--quantize", SHIPPED, path, str(args.int8_images)])
+                preprocess["shipped_int8"] = info.pop("preprocess", None)
+                info.update(weights="models/ndpe.pt", int8_calibration="%d simulator frames" % args.int8_images)
+                models.append(("shipped_int8", path, info))
         for label, path, info in models:
             by_feed: Dict[str, Dict[str, Any]] = {}
             for feed in feeds:

@@ -524,8 +524,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--precision",
         default="fp32",
-        choices=["auto", "fp32", "bf16"],
-        help="inference precision (default: %(default)s, the reference)",
+        choices=["auto", "fp32", "bf16", "int8"],
+        help="inference precision (default: %(default)s, the reference; int8 needs an ndpe_quantize'd checkpoint)",
     )
     p.add_argument("--mc-samples", type=int, help="MC-dropout passes (default: the checkpoint's; 0 = off)")
     p.add_argument("--cache-dir", help="preprocessed-image cache folder (default: none for evaluation)")

@@ -25,7 +25,11 @@ because it helped on the 2-core development CPU (numbers in ``docs/ndpe.md``):
   else float32. Casting the weights once (not ``torch.autocast``, which
   re-casts VGG-19's 400 MB head on every call) is what makes it pay;
 * the backbone traced and ``torch.jit.freeze``'d (folds batch norm into the
-  convolutions); the head stays eager because MC dropout needs it stochastic.
+  convolutions); the head stays eager because MC dropout needs it stochastic;
+* ``precision="int8"``: the backbone quantised to int8 from the activation
+  ranges that ``ndpe_quantize`` stored in the checkpoint
+  (:mod:`usv_docking.ndpe.quantize`); ``auto`` picks it on CPU for a checkpoint
+  that has them. For a CPU without native bf16, where fp32 bounds the rate.
 
 Not thread-safe: call :meth:`Estimator.predict` from one worker thread.
 """
@@ -50,7 +54,7 @@ __all__ = ["Estimate", "Estimator", "cpu_has_native_bf16", "resolve_device", "PR
 
 _log = logging.getLogger(__name__)
 
-PRECISIONS = ("auto", "fp32", "bf16")
+PRECISIONS = ("auto", "fp32", "bf16", "int8")
 
 
 class Estimate(NamedTuple):
@@ -113,7 +117,7 @@ class Estimator:
     :param params: preprocessing parameters (from the checkpoint).
     :param model_id: identifier for ``DockPoseEstimate.model_id``.
     :param device: torch device.
-    :param precision: ``auto`` | ``fp32`` | ``bf16`` (see the module docstring).
+    :param precision: ``auto`` | ``fp32`` | ``bf16`` | ``int8`` (see the module docstring).
     :param jit: trace and freeze the backbone.
     :param mc_samples: Monte-Carlo dropout passes per estimate; 0 = no covariance.
     :param cov_scale: calibration factor for the MC covariance (from the checkpoint).
@@ -133,14 +137,25 @@ class Estimator:
         cov_scale: float = 1.0,
         min_var: Tuple[float, ...] = DEFAULT_MIN_VAR,
         checkpoint: Optional[Dict[str, Any]] = None,
+        int8: Optional[Dict[str, Any]] = None,
     ):
+        """``int8``: the checkpoint's int8 calibration (:func:`usv_docking.ndpe.quantize.calibrate`), if any."""
         if precision not in PRECISIONS:
             raise NdpeError("precision must be one of %s, got %r" % (", ".join(PRECISIONS), precision))
         if int(mc_samples) < 0 or int(mc_samples) == 1:
             raise NdpeError("mc_samples must be 0 (off) or >= 2, got %r" % (mc_samples,))
         self.device = resolve_device(device)
         if precision == "auto":
-            precision = "bf16" if self.device.type == "cpu" and cpu_has_native_bf16() else "fp32"
+            if self.device.type == "cpu" and int8:
+                precision = "int8"
+            else:
+                precision = "bf16" if self.device.type == "cpu" and cpu_has_native_bf16() else "fp32"
+        if precision == "int8":
+            if self.device.type != "cpu":
+                raise NdpeError("precision int8 runs on CPU only, not on %s" % self.device)
+            if not int8:
+                raise NdpeError("precision int8 needs a checkpoint calibrated for it: "
+                                "ndpe_quantize CHECKPOINT --data DATASET_DIR --out CALIBRATED.pt")
         self.precision = precision
         self.dtype = torch.bfloat16 if precision == "bf16" else torch.float32
         self.labels = labels
@@ -152,6 +167,12 @@ class Estimator:
         self.checkpoint = dict(checkpoint or {})
         self.model = model.eval().to(device=self.device, dtype=self.dtype, memory_format=torch.channels_last)
         self._backbone: nn.Module = _Backbone(self.model)
+        self.int8_engine: Optional[str] = None
+        if precision == "int8":
+            from usv_docking.ndpe.quantize import quantized_backbone
+
+            self._backbone = quantized_backbone(_Backbone(self.model), params, dict(int8 or {}))
+            self.int8_engine = str((int8 or {}).get("engine"))
         self.jit = False
         if jit:
             example = torch.zeros((1, 1) + params.shape, device=self.device, dtype=self.dtype)
@@ -160,11 +181,12 @@ class Estimator:
                 # torch 2.13 marks TorchScript deprecated; it still works and still pays (docs/ndpe.md).
                 with torch.no_grad(), warnings.catch_warnings():
                     warnings.simplefilter("ignore", DeprecationWarning)
-                    self._backbone = torch.jit.freeze(torch.jit.trace(_Backbone(self.model).eval(), example))
+                    # int8: the quantisation scales become constants of the trace, as they should
+                    warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                    self._backbone = torch.jit.freeze(torch.jit.trace(self._backbone.eval(), example))
                 self.jit = True
             except (RuntimeError, torch.jit.Error) as e:  # keep working, just slower
                 _log.warning("NDPE: TorchScript trace/freeze failed, running eager: %s", e)
-                self._backbone = _Backbone(self.model)
 
     # -- construction ----------------------------------------------------------
 
@@ -192,7 +214,9 @@ class Estimator:
         ckpt = load_checkpoint(path)
         model, labels, params = model_from_checkpoint(ckpt, path)
         unc = ckpt.get("uncertainty") or {}
-        meta = {k: v for k, v in ckpt.items() if k not in ("model_state", "resume")}
+        meta = {k: v for k, v in ckpt.items() if k not in ("model_state", "resume", "int8")}
+        if ckpt.get("int8"):
+            meta["int8"] = {k: v for k, v in ckpt["int8"].items() if k != "observers"}
         meta["path"] = path
         est = cls(
             model,
@@ -206,6 +230,7 @@ class Estimator:
             cov_scale=float(unc.get("cov_scale", 1.0)),
             min_var=tuple(unc.get("min_var", DEFAULT_MIN_VAR)),
             checkpoint=meta,
+            int8=ckpt.get("int8"),
         )
         est.warmup(warmup)
         return est

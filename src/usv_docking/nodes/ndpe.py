@@ -17,7 +17,9 @@ Publishes
     (rate, latency, dropped and bad frames).
 Parameters
     ``~model`` (path to the checkpoint; required), ``~device`` (cpu | cuda |
-    auto, cpu), ``~mc_samples`` (int, -1 = the checkpoint's; 0 = no
+    auto, cpu), ``~precision`` (auto | fp32 | bf16 | int8, auto: int8 for a
+    checkpoint ``ndpe_quantize`` calibrated, bf16 where the CPU has it
+    natively, else fp32), ``~mc_samples`` (int, -1 = the checkpoint's; 0 = no
     uncertainty), ``~threads`` (int, 0 = torch's default), ``~tf_timeout``
     (s, 0.1), ``~world_frame``, ``~base_frame`` (frames.yaml). The checkpoint
     says what architecture and preprocessing it is.
@@ -62,6 +64,7 @@ class NdpeNode:
         threads = param("threads", 0, int)
         try:
             self.est = Estimator.load(path, device=param("device", "cpu", str), mc_samples=None if mc < 0 else mc,
+                                      precision=param("precision", "auto", str),
                                       num_threads=threads if threads > 0 else None)
         except NdpeError as e:
             raise ConfigError("cannot use model %s: %s" % (path, e)) from e
@@ -84,7 +87,8 @@ class NdpeNode:
         self.worker = threading.Thread(target=self.work, name="ndpe_worker", daemon=True)
         self.worker.start()
         rospy.Subscriber("image", Image, self.on_image, queue_size=1, buff_size=2 ** 24)
-        rospy.loginfo("ndpe: model %s (%s) on %s", self.est.model_id, self.est.arch, param("device", "cpu", str))
+        rospy.loginfo("ndpe: model %s (%s) on %s, %s", self.est.model_id, self.est.arch, param("device", "cpu", str),
+                      self.est.precision)
 
     def on_image(self, msg):
         with self.cond:
@@ -158,6 +162,7 @@ class NdpeNode:
         for k in ("frames", "estimates", "dropped", "bad_frames", "no_pose"):
             stat.add(k, str(c[k]))
         stat.add("model", self.est.model_id)
+        stat.add("precision", self.est.precision)
         return stat
 
 
