@@ -140,6 +140,11 @@ supervisor:
   # at once: a hull that turns a little on the back wall when pushed, then
   # settles back, makes "progress" on every push.
   touch_repeat_window: 0.1       # [m]
+  # A touch puts a hull believed beside the arms back between them, with
+  # touch_lateral_inset to spare (on the area's edge the footprint check is a
+  # coin toss). A stall further out than where the last touch put the boat is
+  # not another touch: the back wall cannot be in two places.
+  touch_lateral_inset: 0.05      # [m]
   # DOCKED: footprint inside the area with docked_margin to spare and heading
   # error below docked_heading_tol, continuously for docked_dwell.
   docked_margin: 0.0             # [m] the trials' rule (footprint fully inside); in the simulator the bow settles 2 cm off the back wall

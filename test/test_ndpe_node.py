@@ -35,8 +35,17 @@ def tiny_checkpoint(path: str) -> str:
     return save_checkpoint(ck, path)
 
 
-def run_rostest(model: str) -> None:
-    r = subprocess.run(["rostest", "usv_docking", "ndpe.test", "model:=" + model], cwd=ROOT,
+def int8_checkpoint(path: str) -> str:
+    """The tiny checkpoint calibrated for int8 on a few simulator frames (what ``ndpe_quantize --sim`` does)."""
+    from usv_docking.ndpe.quantize import main
+
+    plain = tiny_checkpoint(path + ".fp32.pt")
+    assert main([plain, "--sim", "--images", "4", "--out", path]) == 0
+    return path
+
+
+def run_rostest(model: str, *args: str) -> None:
+    r = subprocess.run(["rostest", "usv_docking", "ndpe.test", "model:=" + model] + list(args), cwd=ROOT,
                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600)
     out = re.sub(r"\x1b\[[0-9;]*m", "", r.stdout)
     tail = out[-8000:]
@@ -46,6 +55,11 @@ def run_rostest(model: str) -> None:
 
 def test_ndpe_node_rostest_tiny_checkpoint(tmp_path):
     run_rostest(tiny_checkpoint(str(tmp_path / "tiny_resnet_lite.pt")))
+
+
+def test_ndpe_node_rostest_int8_checkpoint(tmp_path):
+    # A calibrated checkpoint runs in int8 by default (~precision auto) and is wired the same.
+    run_rostest(int8_checkpoint(str(tmp_path / "tiny_int8.pt")), "precision:=int8")
 
 
 @pytest.mark.skipif(not os.path.exists(SHIPPED), reason="models/ndpe.pt is not shipped yet")

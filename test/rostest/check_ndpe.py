@@ -163,6 +163,9 @@ class NdpeTest(unittest.TestCase):
                       len(ests), d.relative.x, d.relative.y, d.relative.theta, d.latency, d.model_id)
         self.assertTrue(wait_for(lambda: self.diag_of("estimator") is not None, 15.0), "no /diagnostics from ndpe")
         self.assertEqual(self.diag_of("estimator").get("model"), self.model_id)
+        want = str(rospy.get_param("~precision", "") or "")
+        if want:
+            self.assertEqual(self.diag_of("estimator").get("precision"), want)
 
     def test_2_bad_images_are_dropped_not_fatal(self):
         self.assertTrue(wait_for(lambda: self.last_image is not None, self.timeout), "no fisheye image")

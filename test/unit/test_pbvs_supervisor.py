@@ -652,5 +652,61 @@ def test_a_touch_puts_a_hull_believed_beside_the_arms_back_between_them():
         s.update(t + 0.2 + 0.1 * k, boat, fs())
     assert s.touches == 1
     moved = s.take_relocation().inverse().compose(boat)
-    y_max = 0.75 - lateral_half_extent(yaw)
+    # between the arms, with touch_lateral_inset to spare
+    y_max = 0.75 - lateral_half_extent(yaw) - s.config.touch_lateral_inset
+    assert s.config.touch_lateral_inset == pytest.approx(0.05)
     assert moved == pytest.approx((0.75 - forward_extent(yaw), -y_max, yaw), abs=1e-9)
+
+
+def _touched_beside_the_arms(s, t, y=-0.58, yaw_deg=-7.0):
+    """A hull believed ``y`` off the axis, stalled 0.02 m short of the goal: pushes, then a touch.
+
+    Returns (boat in W, the moved belief, time of the touch).
+    """
+    yaw = math.radians(yaw_deg)
+    boat = in_dock(-0.02, y, yaw)
+    s.update(t + 0.1, in_dock(-2.0, -0.3, yaw), fs())
+    k = 0
+    while s.touches == 0:
+        k += 1
+        assert k < 200, "never touched"
+        s.update(t + 0.2 + 0.1 * k, boat, fs())
+    return boat, s.take_relocation(), t + 0.2 + 0.1 * k
+
+
+def test_a_touch_beside_the_arms_leads_to_docked_not_to_the_area_edge():
+    # Bench seed 108: the touch put the believed hull exactly on the area's lateral edge, so the
+    # footprint check failed, the carrot drew the boat astern to the final goal, and it stalled again.
+    s = started()
+    t = to_final(s)
+    boat, new_dock, t = _touched_beside_the_arms(s, t)
+    frozen = fs(belief=new_dock, frozen=True)
+    rel = new_dock.inverse().compose(boat)
+    # The carrot draws it astern a little (the bow is on the wall); on the way it is DOCKED.
+    phases = []
+    for k in range(30):
+        x = rel.x - min(0.1, 0.01 * k)
+        phases.append(s.update(t + 0.1 * (k + 1), new_dock.compose(Pose2D.make(x, rel.y, rel.yaw)), frozen).phase)
+    assert phases[-1] == DOCKED and s.touches == 1
+
+
+def test_a_stall_further_out_than_the_last_touch_is_not_another_touch():
+    # Bench seed 108 (before touch_lateral_inset): after a touch the hull backed out 0.2 m and
+    # stalled; each further stall was taken as the back wall again, the belief moved another 0.2 m
+    # in each time, and the boat ended 0.5 m short. Here DOCKED is kept out of the way (heading).
+    cfg = SupervisorConfig(docked_heading_tol=0.01)
+    s = started(cfg)
+    t = to_final(s)
+    boat, new_dock, t = _touched_beside_the_arms(s, t)
+    frozen = fs(belief=new_dock, frozen=True)
+    rel = new_dock.inverse().compose(boat)
+    out_there = new_dock.compose(Pose2D.make(rel.x - 0.2, rel.y, rel.yaw))
+    reasons = [s.update(t + 0.1 * (k + 1), out_there, frozen).reason for k in range(150)]
+    assert any("pushing in" in r for r in reasons)  # it stalls and pushes, as before ...
+    assert s.touches == 1 and s.take_relocation() is None  # ... but the belief stays where the wall was
+    assert not any("touching the back wall" in r for r in reasons)
+    # Within touch_repeat_window of where the touch put it, it still is one (a hull that turned).
+    near = new_dock.compose(Pose2D.make(rel.x - 0.05, rel.y, rel.yaw))
+    for k in range(70):
+        s.update(t + 20.0 + 0.1 * k, near, frozen)
+    assert s.touches == 2 and s.take_relocation() is not None

@@ -96,6 +96,7 @@ def run_trial(seed: int, start: List[float], estimator: str = "oracle", timeout:
     port = free_port()
     env = dict(os.environ, ROS_MASTER_URI="http://localhost:%d" % port, ROS_IP="127.0.0.1", ROS_HOSTNAME="localhost")
     home = env.get("ROS_HOME", os.path.expanduser("~/.ros"))
+    os.makedirs(home, exist_ok=True)
     if camera is None:
         camera = estimator == "ndpe"  # only the NDPE looks at images; rendering them for the others costs CPU
     args = ["roslaunch", "-p", str(port), "usv_docking", "sim.launch", "dock:=true", "estimator:=" + estimator,

@@ -236,6 +236,9 @@ class SupervisorConfig:
     touch_repeat_window: float = config_param(
         0.1, "m", "a stall within this of where the last push began is a touch at once (a hull that turns a "
         "little against the back wall when pushed, then settles back)", 0.0, 1.0)
+    touch_lateral_inset: float = config_param(
+        0.05, "m", "a touch puts a hull believed beside the arms back between them with this much to spare, so the "
+        "moved belief has the footprint inside, not on the area's edge", 0.0, 0.5)
     docked_margin: float = config_param(0.0, "m", "DOCKED needs the footprint this far inside the area", 0.0, 0.5)
     docked_heading_tol: float = config_param(0.26, "rad", "DOCKED needs the heading error below this (15 deg)", 0.0,
                                        math.pi, lo_open=True)
@@ -414,6 +417,7 @@ class DockingSupervisor:
         self._backout_since: Optional[float] = None
         self._backout_to: Optional[float] = None  # x in D a back-out ends at (None: the commit line)
         self._last_push_x: Optional[float] = None  # where the last push began, x in D
+        self._touch_x: Optional[float] = None  # where the last touch put the boat in this final approach, x in D
         #: Wedge re-localisations since construction.
         self.wedges = 0
         self._wedge_moves = 0  # across-moves in this final approach
@@ -529,6 +533,7 @@ class DockingSupervisor:
         self._backout_since = None
         self._backout_to = None
         self._last_push_x = None
+        self._touch_x = None
         self._wedge_moves = 0
         if phase == ABORTED:
             self._goal = None
@@ -759,14 +764,24 @@ class DockingSupervisor:
         return True
 
     def _touch(self, belief: Pose2D, world_T_base: Pose2D, b: Pose2D) -> bool:
-        """The hull rests on the back wall: move the belief there (goal and reason set). False if it already is."""
-        geo = self.geometry
+        """The hull rests on the back wall: move the belief there (goal and reason set).
+
+        False if it already is, or if the boat is further out than where the last touch of this
+        final approach put it: the back wall cannot be in two places, so that stall is friction
+        (a side on an arm), and moving the belief in again would ratchet it in while the hull
+        backs out (bench seed 108: three touches 0.2 m apart, DOCKED declared 0.5 m short).
+        """
+        c, geo = self.config, self.geometry
         x_touch = 0.5 * geo.area_length - forward_extent(b.yaw, geo.hull)
-        # Touching the back wall, the hull is between the arms: no further off the axis than that.
-        y_max = max(0.0, 0.5 * geo.area_width - lateral_half_extent(b.yaw, geo.hull))
+        # Touching the back wall, the hull is between the arms: no further off the axis than that,
+        # less the inset (on the edge, the footprint check would be a coin toss).
+        y_max = max(0.0, 0.5 * geo.area_width - lateral_half_extent(b.yaw, geo.hull) - c.touch_lateral_inset)
         y_touch = min(y_max, max(-y_max, b.y))
         if x_touch <= b.x:
             return False
+        if self._touch_x is not None and b.x < self._touch_x - c.touch_repeat_window:
+            return False
+        self._touch_x = x_touch
         # The boat in D is (x_touch, y_touch, b.yaw): W_T_D = W_T_B * (D_T_B)^-1, D's yaw unchanged.
         self._relocation = world_T_base.compose(Pose2D.make(x_touch, y_touch, b.yaw).inverse())
         self.touches += 1
