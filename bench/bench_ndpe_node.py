@@ -661,8 +661,8 @@ def main() -> int:
                           file=sys.stderr, flush=True)
                     runs.append(r)
                 by_feed[feed] = dict(summarise(runs), runs=runs)
-            if path.startswith(tmp):
-                os.unlink(path)  # a vgg19 checkpoint is 0.5 GB
+            if path.startswith(tmp) and info.get("weights") == "random init":
+                os.unlink(path)  # a vgg19 checkpoint is 0.5 GB; trained ones (shipped_int8) stay for the accuracy
             # The headline numbers are the first feed's; every feed's medians and runs under ``feeds``.
             head = by_feed[feeds[0]]
             results[label] = dict({k: v for k, v in head.items() if k != "runs"}, model=info, runs=head["runs"],

@@ -41,9 +41,10 @@ def test_event_counts_count_each_rule_once_per_firing():
           [40.0, "FINAL", "FINAL: no progress for 3.0 s with 0.20 m to go: pushing in"],
           [41.0, "FINAL", "FINAL: 0.10 m to go, 0.02 m off the axis, heading error 1.0 deg (committed)"],
           [42.0, "FINAL", "FINAL: no progress for 3.0 s with 0.10 m to go: pushing in"],
-          [45.0, "DOCKED", "docked: footprint 0.20 m inside the area, heading error 1.0 deg"]]
+          [45.0, "FINAL", "FINAL: touching the back wall: dock belief moved 0.22 m along its axis, 0.00 m across"],
+          [46.0, "DOCKED", "docked: footprint 0.20 m inside the area, heading error 1.0 deg"]]
     c = event_counts(ev)
-    assert c == {"back_outs": 1, "push_ins": 2, "reapproaches": 1, "searches": 1}
+    assert c == {"back_outs": 1, "push_ins": 2, "touches": 1, "reapproaches": 1, "searches": 1}
     assert set(c) == set(RULE_COUNTS)
     assert event_counts([]) == dict.fromkeys(RULE_COUNTS, 0)
 

@@ -49,13 +49,14 @@ def reason_kind(reason: str) -> str:
 
 
 #: The per-trial counts :func:`event_counts` gives (each also a key of the trial's result).
-RULE_COUNTS = ("back_outs", "push_ins", "reapproaches", "searches")
+RULE_COUNTS = ("back_outs", "push_ins", "touches", "reapproaches", "searches")
 
 
 def event_counts(events: List) -> Dict[str, int]:
     """How often the recovery rules fired in one trial, from its ``events`` ([t, phase, reason, ...]).
 
     ``back_outs``: wedged at the mouth, backing out; ``push_ins``: no progress, pushing in;
+    ``touches``: taken as touching the back wall (the belief moved there);
     ``reapproaches``: sent back to APPROACH after FINAL began (any of the rules that do it);
     ``searches``: times the dock was (re)searched for.
     """
@@ -68,6 +69,8 @@ def event_counts(events: List) -> Dict[str, int]:
             c["back_outs"] += 1
         if "pushing in" in reason and "pushing in" not in prev_reason:
             c["push_ins"] += 1
+        if "touching the back wall" in reason:
+            c["touches"] += 1
         if phase == "APPROACH" and prev == "FINAL":
             c["reapproaches"] += 1
         if phase == "SEARCH" and prev != "SEARCH":
