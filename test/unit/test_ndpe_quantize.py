@@ -102,6 +102,8 @@ def test_int8_refuses_what_it_cannot_run(calibrated, tmp_path):
         Estimator.load(save_checkpoint(dict(ck, int8=foreign), str(tmp_path / "foreign.pt")))
     with pytest.raises(NdpeError, match="format"):
         Estimator.load(save_checkpoint(dict(ck, int8=dict(cal, format="x/0")), str(tmp_path / "fmt.pt")))
+    with pytest.raises(NdpeError, match="format"):  # not even a dict
+        Estimator.load(save_checkpoint(dict(ck, int8="garbage"), str(tmp_path / "junk.pt")))
     with pytest.raises(NdpeError, match="calibration image"):
         q.calibrate(_Backbone(model), PARAMS, [np.zeros((10, 10), np.uint8)])
     with pytest.raises(NdpeError, match="at least one"):

@@ -171,8 +171,8 @@ class Estimator:
         if precision == "int8":
             from usv_docking.ndpe.quantize import quantized_backbone
 
-            self._backbone = quantized_backbone(_Backbone(self.model), params, dict(int8 or {}))
-            self.int8_engine = str((int8 or {}).get("engine"))
+            self._backbone = quantized_backbone(_Backbone(self.model), params, int8)  # validates it
+            self.int8_engine = str(int8.get("engine"))
         self.jit = False
         if jit:
             example = torch.zeros((1, 1) + params.shape, device=self.device, dtype=self.dtype)
@@ -215,7 +215,7 @@ class Estimator:
         model, labels, params = model_from_checkpoint(ckpt, path)
         unc = ckpt.get("uncertainty") or {}
         meta = {k: v for k, v in ckpt.items() if k not in ("model_state", "resume", "int8")}
-        if ckpt.get("int8"):
+        if isinstance(ckpt.get("int8"), dict):  # (anything else is refused by the Estimator)
             meta["int8"] = {k: v for k, v in ckpt["int8"].items() if k != "observers"}
         meta["path"] = path
         est = cls(

@@ -113,7 +113,7 @@ def calibrate(backbone: nn.Module, params: PreprocessParams, images: Iterable[np
     return {"format": INT8_FORMAT, "engine": engine, "observers": observers, "images": n}
 
 
-def quantized_backbone(backbone: nn.Module, params: PreprocessParams, calibration: Dict[str, Any]) -> nn.Module:
+def quantized_backbone(backbone: nn.Module, params: PreprocessParams, calibration: Any) -> nn.Module:
     """The int8 backbone from fp32 ``backbone`` and a :func:`calibrate` result (weights quantised here).
 
     Takes and returns fp32 tensors (quantise and dequantise are inside). Sets
