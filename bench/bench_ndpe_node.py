@@ -135,12 +135,9 @@ def make_checkpoint(name: str, path: str, size: int, mc_samples: int, int8_image
 
 def _simulator_calibration(model: Any, params: Any, n: int) -> Dict[str, Any]:
     from usv_docking.ndpe.infer import _Backbone
-    from usv_docking.ndpe.preprocess import crop_resize
-    from usv_docking.ndpe.quantize import calibrate, simulator_images
+    from usv_docking.ndpe.quantize import calibrate_on_simulator
 
-    cal = calibrate(_Backbone(model), params, (crop_resize(f, params) for f in simulator_images(n)))
-    cal.update(data="simulator", seed=0)
-    return cal
+    return calibrate_on_simulator(_Backbone(model), params, n)
 
 
 def quantize_checkpoint(src: str, dst: str, n: int) -> Dict[str, Any]:

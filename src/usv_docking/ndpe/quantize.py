@@ -37,8 +37,8 @@ import torch.nn as nn
 
 from usv_docking.ndpe.preprocess import NdpeError, PreprocessParams, normalize
 
-__all__ = ["ENGINES", "INT8_FORMAT", "available_engine", "calibrate", "quantized_backbone", "simulator_images",
-           "main"]
+__all__ = ["ENGINES", "INT8_FORMAT", "available_engine", "calibrate", "calibrate_on_simulator", "quantized_backbone",
+           "simulator_images", "main"]
 
 #: Quantised engines in order of preference (oneDNN was the fastest on the AVX2 development CPU).
 ENGINES = ("onednn", "x86", "fbgemm")
@@ -164,6 +164,23 @@ def simulator_images(n: int, seed: int = 20000, per_scene: int = 8) -> Iterable[
         yield renderer.render(boat_pose_for(scene.dock_pose, rel), 0.0, 0.0, 0.0, 0.0)
 
 
+def calibrate_on_simulator(backbone: nn.Module, params: PreprocessParams, n: int, seed: int = 0,
+                           engine: Optional[str] = None, progress: bool = False) -> Dict[str, Any]:
+    """:func:`calibrate` on ``n`` :func:`simulator_images` (seed ``20000 + seed``), through the one preprocessing.
+
+    What ``ndpe_quantize --sim`` and the bench's int8 models use; the result says ``data: simulator``.
+    """
+    from tqdm import tqdm
+
+    from usv_docking.ndpe.preprocess import crop_resize
+
+    frames = (crop_resize(img, params) for img in simulator_images(n, 20000 + seed))
+    cal = calibrate(backbone, params, tqdm(frames, total=n, desc="calibrating", unit="img", disable=not progress),
+                    engine=engine)
+    cal.update(data="simulator", seed=seed)
+    return cal
+
+
 # ----------------------------------------------------------------------------
 # ndpe_quantize
 
@@ -182,18 +199,13 @@ def _sample_records(dirs: Sequence[str], n: int, seed: int) -> List[Any]:
 
 
 def _images(records: Sequence[Any], params: PreprocessParams) -> Iterable[np.ndarray]:
-    """The records' images through the one preprocessing; an unreadable one is reported and skipped."""
-    import cv2
-
-    from usv_docking.ndpe.preprocess import PreprocessError, crop_resize
+    """The records' images through the one preprocessing (training's reader); an unreadable one is reported and skipped."""
+    from usv_docking.ndpe.train import _read_one
 
     for r in records:
-        img = cv2.imread(r.image, cv2.IMREAD_UNCHANGED) if isinstance(r.image, str) else r.image
         try:
-            if img is None:
-                raise PreprocessError("cannot read the image file")
-            yield crop_resize(img, params)
-        except PreprocessError as e:
+            yield _read_one(r.image, params)
+        except NdpeError as e:
             print("ndpe_quantize: skipped %s: %s" % (r.key or r.image, e), file=sys.stderr)
 
 
@@ -220,24 +232,21 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     from usv_docking.ndpe.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
     from usv_docking.ndpe.infer import _Backbone
-    from usv_docking.ndpe.preprocess import crop_resize
 
     if a.threads > 0:
         torch.set_num_threads(a.threads)
     try:
         ckpt = load_checkpoint(a.checkpoint)
         model, _, params = model_from_checkpoint(ckpt, a.checkpoint)
+        t0 = time.monotonic()
         if a.sim:
-            frames: Iterable[np.ndarray] = (crop_resize(img, params) for img in simulator_images(a.images, 20000 + a.seed))
-            total = a.images
+            cal = calibrate_on_simulator(_Backbone(model), params, a.images, a.seed, a.engine, progress=True)
         else:
             records = _sample_records(a.data, a.images, a.seed)
-            frames, total = _images(records, params), len(records)
-        t0 = time.monotonic()
-        cal = calibrate(_Backbone(model), params, tqdm(frames, total=total, desc="calibrating", unit="img"),
-                        engine=a.engine)
-        cal.update(data=[os.path.abspath(d) for d in a.data] if a.data else "simulator", seed=a.seed,
-                   source=os.path.abspath(a.checkpoint))
+            cal = calibrate(_Backbone(model), params, tqdm(_images(records, params), total=len(records),
+                                                             desc="calibrating", unit="img"), engine=a.engine)
+            cal.update(data=[os.path.abspath(d) for d in a.data], seed=a.seed)
+        cal["source"] = os.path.abspath(a.checkpoint)
         quantized_backbone(_Backbone(model), params, cal)  # it converts: fail here, not in the node
         out = dict(ckpt, int8=cal)
         save_checkpoint(out, a.out)
