@@ -37,7 +37,9 @@ the weights), each written as a checkpoint by a child process, plus
 ``shipped_int8``, the same calibrated for int8 (``--no-shipped-int8``). A
 ``NAME:int8`` model (JSON key ``NAME_int8``) carries an int8 calibration on
 ``--int8-images`` simulator frames (:mod:`usv_docking.ndpe.quantize`), so the
-node runs its backbone in int8; the JSON says each model's ``precision``. Each is
+node runs its backbone in int8, and its head (dynamic int8); ``NAME:int8-backbone``
+(key ``NAME_int8_backbone``) leaves the head fp32. The JSON says each model's
+``precision`` and ``head_precision``. Each is
 run ``--runs`` times (default 3); the JSON reports the median over runs and
 every run. ndpe_node runs as sim.launch starts it (``~threads`` 0 = torch's
 default, MC samples from the checkpoint). Writes ``bench/results/ndpe_node.json``
@@ -82,6 +84,9 @@ from usv_docking.nodes.trial import free_port  # noqa: E402
 DEFAULT_OUTPUT = os.path.join(_ROOT, "bench", "results", "ndpe_node.json")
 SHIPPED = os.path.join(_ROOT, "models", "ndpe.pt")
 DEFAULT_BACKBONES = "vgg19,vgg19:int8,resnet_lite,mobilenet_lite"
+#: ``--backbones`` variants: NAME (float), NAME:int8 (backbone and head int8), NAME:int8-backbone
+#: (the head left fp32); the value is the calibration's ``head``.
+VARIANTS = {"": "fp32", "int8": "int8", "int8-backbone": "fp32"}
 NODE = "/estimator"
 #: Held-out dataset folders (relative to the repo root) evaluated by default, those that exist.
 DEFAULT_HELDOUT = ("data/sim_heldout", "data/sim_heldout_new", "data/sim_heldout_dock")
@@ -110,11 +115,20 @@ def _precision_of(ck: Dict[str, Any]) -> str:
     return "int8" if ck.get("int8") else ("bf16" if cpu_has_native_bf16() else "fp32")
 
 
-def make_checkpoint(name: str, path: str, size: int, mc_samples: int, int8_images: int = 0) -> Dict[str, Any]:
+def _head_precision_of(ck: Dict[str, Any]) -> str:
+    """What the node runs this checkpoint's head in: the calibration's ``head`` under int8, else the float type."""
+    from usv_docking.ndpe.quantize import head_of
+
+    return head_of(ck["int8"]) if ck.get("int8") else _precision_of(ck)
+
+
+def make_checkpoint(name: str, path: str, size: int, mc_samples: int, int8_images: int = 0,
+                    head: str = "int8") -> Dict[str, Any]:
     """A random-init checkpoint of backbone ``name`` (default kwargs) at ``size`` px input.
 
     ``int8_images`` > 0: calibrated for int8 on that many simulator frames
-    (:func:`usv_docking.ndpe.quantize.simulator_images`), so ndpe_node runs it in int8.
+    (:func:`usv_docking.ndpe.quantize.simulator_images`), so ndpe_node runs it in int8,
+    the head in ``head`` (int8 | fp32).
     """
     import torch
 
@@ -127,17 +141,18 @@ def make_checkpoint(name: str, path: str, size: int, mc_samples: int, int8_image
     ck = make_checkpoint(model, name, {}, LabelStats((3.3, 0.0, 0.0), (2.0, 1.0, 0.5)), PreprocessParams(size=size),
                          {"note": "random init, bench/bench_ndpe_node.py"}, uncertainty={"samples": mc_samples})
     if int8_images > 0:
-        ck["int8"] = _simulator_calibration(model, PreprocessParams(size=size), int8_images)
+        ck["int8"] = _simulator_calibration(model, PreprocessParams(size=size), int8_images, head)
     save_checkpoint(ck, path)
     return {"model_id": ck["model_id"], "params_m": round(count_parameters(model) / 1e6, 3),
-            "preprocess": dict(ck["preprocess"]), "precision": _precision_of(ck)}
+            "preprocess": dict(ck["preprocess"]), "precision": _precision_of(ck),
+            "head_precision": _head_precision_of(ck)}
 
 
-def _simulator_calibration(model: Any, params: Any, n: int) -> Dict[str, Any]:
+def _simulator_calibration(model: Any, params: Any, n: int, head: str = "int8") -> Dict[str, Any]:
     from usv_docking.ndpe.infer import _Backbone
     from usv_docking.ndpe.quantize import calibrate_on_simulator
 
-    return calibrate_on_simulator(_Backbone(model), params, n)
+    return calibrate_on_simulator(_Backbone(model), params, n, head=head)
 
 
 def quantize_checkpoint(src: str, dst: str, n: int) -> Dict[str, Any]:
@@ -156,7 +171,8 @@ def describe_checkpoint(path: str) -> Dict[str, Any]:
     ck = load_checkpoint(path)
     return {"model_id": ck["model_id"], "arch": ck["arch"]["name"], "size": ck["preprocess"]["size"],
             "mc_samples": int((ck.get("uncertainty") or {}).get("samples", 16)),
-            "preprocess": dict(ck["preprocess"]), "precision": _precision_of(ck)}
+            "preprocess": dict(ck["preprocess"]), "precision": _precision_of(ck),
+            "head_precision": _head_precision_of(ck)}
 
 
 def evaluate_accuracy(path: str, dirs: List[str], precision: str) -> Dict[str, Any]:
@@ -453,6 +469,8 @@ def backbone_entry(summary: Dict[str, Any], info: Dict[str, Any], accuracy: Any,
         "model_id": info.get("model_id"),
         # What the node ran it in (~precision auto): int8 for a calibrated checkpoint, else bf16 / fp32.
         "precision": info.get("precision"),
+        # What the head ran in: int8 (dynamic) for a calibration that says so, fp32 for NAME:int8-backbone.
+        "head_precision": info.get("head_precision"),
         "int8_calibration": info.get("int8_calibration"),
         "input": input_description(preprocess),
     }
@@ -546,7 +564,8 @@ def measure_accuracy(models: List[Tuple[str, str, Dict[str, Any]]], dirs: List[s
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--backbones", default=DEFAULT_BACKBONES,
-                   help="random-init backbones; NAME:int8 = calibrated for int8 (JSON key NAME_int8) [%(default)s]")
+                   help="random-init backbones; NAME:int8 = calibrated for int8 (JSON key NAME_int8), "
+                        "NAME:int8-backbone = the same with the head left fp32 [%(default)s]")
     p.add_argument("--no-shipped", action="store_true", help="leave out models/ndpe.pt even if it exists")
     p.add_argument("--no-shipped-int8", action="store_true",
                    help="leave out shipped_int8 (models/ndpe.pt calibrated for int8 on simulator frames)")
@@ -579,7 +598,7 @@ def main() -> int:
             print(json.dumps(evaluate_accuracy(sys.argv[2], sys.argv[4:], sys.argv[3])))
         elif mode == "--make-checkpoint":
             name, path, size, mc, n8 = sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6])
-            print(json.dumps(make_checkpoint(name, path, size, mc, n8)))
+            print(json.dumps(make_checkpoint(name, path, size, mc, n8, sys.argv[7])))
         elif mode == "--quantize":
             print(json.dumps(quantize_checkpoint(sys.argv[2], sys.argv[3], int(sys.argv[4]))))
         elif mode == "--describe":
@@ -594,9 +613,9 @@ def main() -> int:
     specs = []
     for b in [b.strip() for b in args.backbones.split(",") if b.strip()]:
         name, _, variant = b.partition(":")
-        if variant not in ("", "int8"):
-            p.error("--backbones: %r: the only variant is NAME:int8" % b)
-        specs.append((name, variant == "int8"))
+        if variant not in VARIANTS:
+            p.error("--backbones: %r: the variants are NAME:int8 and NAME:int8-backbone" % b)
+        specs.append((name, variant))
     feeds = [f.strip() for f in args.feeds.split(",") if f.strip()]
     if not feeds or any(f not in FEEDS for f in feeds):
         p.error("--feeds: a comma-separated list of %s" % ", ".join(FEEDS))
@@ -620,11 +639,12 @@ def main() -> int:
     try:
         models: List[Tuple[str, str, Dict[str, Any]]] = []
         for spec in specs:
-            name, int8 = spec
-            label = name + ("_int8" if int8 else "")
+            name, variant = spec
+            int8 = variant != ""
+            label = name + ("_" + variant.replace("-", "_") if int8 else "")
             path = os.path.join(tmp, label + ".pt")
             info = _child(["--make-checkpoint", name, path, str(args.size), str(args.mc_samples),
-                           str(args.int8_images if int8 else 0)])
+                           str(args.int8_images if int8 else 0), VARIANTS[variant]])
             preprocess[label] = info.pop("preprocess", None)
             info.update(arch=name, size=args.size, mc_samples=args.mc_samples, weights="random init")
             if int8:

@@ -57,7 +57,8 @@ def _results():
         "resnet_lite": dict(_summary(30.0), model={"arch": "resnet_lite", "size": 224, "weights": "random init",
                                                    "model_id": "r"}, runs=[]),
         "shipped": dict(_summary(20.0), model={"arch": "resnet_lite", "size": 160, "weights": "models/ndpe.pt",
-                                               "model_id": "s"}, runs=[]),
+                                               "model_id": "s", "precision": "int8", "head_precision": "int8"},
+                        runs=[]),
     }
 
 
@@ -82,6 +83,7 @@ def test_backbones_section_schema(bench):
                                   "yaw_median_deg": 2.0}
     assert s["bands"]["5-10m"]["n"] == 3
     assert s["accuracy"].startswith("measured")
+    assert s["precision"] == "int8" and s["head_precision"] == "int8"
     r = sec["resnet_lite"]
     assert r["accuracy"] == bench.RANDOM_INIT_REASON
     assert r["pos_rmse_m"] is None and r["yaw_rmse_deg"] is None and r["bands"] is None

@@ -82,10 +82,43 @@ def test_the_checkpoint_loads_weights_only_and_auto_runs_int8(calibrated):
     for img in _images(6, seed=21):
         a, b = fp32.predict(img), auto.predict(img)
         assert np.all(np.abs(np.subtract(a[:3], b[:3])) <= 0.1 * np.asarray(STATS.std)), (a[:3], b[:3])
-    # With MC dropout the int8 backbone feeds the fp32 head: a covariance comes out.
+    # With MC dropout the int8 backbone feeds the int8 head (the default): a covariance comes out.
     est = Estimator.load(path, mc_samples=8)
+    assert est.head_precision == "int8"
     x, y, yaw, cov, info = est.predict(_images(1, seed=3)[0])
     assert np.all(np.isfinite([x, y, yaw])) and np.all(np.diag(cov) > 0)
+
+
+def test_the_head_runs_in_int8_unless_the_calibration_says_fp32(calibrated, tmp_path):
+    model, cal, plain, path = calibrated
+    assert cal["head"] == "int8"
+    engine = torch.backends.quantized.engine
+    head = q.quantized_head(model.classifier)
+    assert torch.backends.quantized.engine == engine  # the backbone's engine is left as it was
+    assert [".quantized.dynamic." in type(m).__module__ for m in head if "Linear" in type(m).__name__] == [True] * 3
+    assert [type(m) for m in model.classifier.modules() if isinstance(m, torch.nn.Linear)]  # the original stays fp32
+    assert sum(isinstance(m, torch.nn.Dropout) for m in head.modules()) == 2  # MC dropout still has its layers
+    f = _Backbone(model)(normalize(torch.from_numpy(np.stack(_images(8, seed=12))), PARAMS).unsqueeze(1)).detach()
+    with torch.no_grad():
+        ref, got = model.classifier(f), head(f)
+    rel = float((got - ref).norm() / ref.norm())
+    assert 1e-5 < rel < 0.05, rel  # int8 rounding, not a different network
+    ck = load_checkpoint(plain)
+    fp32_head = save_checkpoint(dict(ck, int8=dict(cal, head="fp32")), str(tmp_path / "fp32head.pt"))
+    old = {k: v for k, v in cal.items() if k != "head"}  # a calibration from before heads were quantised
+    older = save_checkpoint(dict(ck, int8=old), str(tmp_path / "old.pt"))
+    for p in (fp32_head, older):
+        est = Estimator.load(p, mc_samples=8)
+        assert est.precision == "int8" and est.head_precision == "fp32"
+        assert isinstance(est._head[0], torch.nn.Linear)
+    ref_est, int8_est = Estimator.load(plain, precision="fp32", mc_samples=0), Estimator.load(path, mc_samples=0)
+    for img in _images(6, seed=22):
+        a, b = ref_est.predict(img), int8_est.predict(img)
+        assert np.all(np.abs(np.subtract(a[:3], b[:3])) <= 0.1 * np.asarray(STATS.std)), (a[:3], b[:3])
+    with pytest.raises(NdpeError, match="head"):
+        Estimator.load(save_checkpoint(dict(ck, int8=dict(cal, head="int4")), str(tmp_path / "int4.pt")))
+    with pytest.raises(NdpeError, match="head"):
+        q.calibrate(_Backbone(model), PARAMS, _images(2), head="fp16")
 
 
 def test_int8_refuses_what_it_cannot_run(calibrated, tmp_path):
@@ -145,4 +178,7 @@ def test_simulator_frames_calibrate_without_a_dataset(calibrated, tmp_path, caps
     out = str(tmp_path / "sim.pt")
     assert q.main([plain, "--sim", "--images", "3", "--out", out]) == 0, capsys.readouterr().err
     ck = load_checkpoint(out)
-    assert ck["int8"]["data"] == "simulator" and ck["int8"]["images"] == 3
+    assert ck["int8"]["data"] == "simulator" and ck["int8"]["images"] == 3 and ck["int8"]["head"] == "int8"
+    assert q.main([plain, "--sim", "--images", "2", "--head", "fp32", "--out", out]) == 0, capsys.readouterr().err
+    assert load_checkpoint(out)["int8"]["head"] == "fp32"
+    assert Estimator.load(out, mc_samples=0).head_precision == "fp32"

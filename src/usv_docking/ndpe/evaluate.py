@@ -344,6 +344,7 @@ def evaluate(
             "n": len(records),
             "mc_samples": est.mc_samples,
             "precision": est.precision,
+            "head_precision": est.head_precision,
         }
     )
     train_fp = (est.checkpoint.get("dataset") or {}).get("fingerprint")

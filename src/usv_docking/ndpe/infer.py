@@ -28,14 +28,17 @@ because it helped on the 2-core development CPU (numbers in ``docs/ndpe.md``):
   convolutions); the head stays eager because MC dropout needs it stochastic;
 * ``precision="int8"``: the backbone quantised to int8 from the activation
   ranges that ``ndpe_quantize`` stored in the checkpoint
-  (:mod:`usv_docking.ndpe.quantize`); ``auto`` picks it on CPU for a checkpoint
-  that has them. For a CPU without native bf16, where fp32 bounds the rate.
+  (:mod:`usv_docking.ndpe.quantize`), and the head's linear layers too where the
+  calibration says ``head: int8`` (dynamic quantisation); ``auto`` picks it on
+  CPU for a checkpoint that has them. For a CPU without native bf16, where fp32
+  bounds the rate.
 
 Not thread-safe: call :meth:`Estimator.predict` from one worker thread.
 """
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 import warnings
@@ -112,7 +115,8 @@ class _Backbone(nn.Module):
 class Estimator:
     """A loaded NDPE ready for rollout. Build with :meth:`load`.
 
-    :param model: the network (eval mode).
+    :param model: the network (eval mode); the Estimator owns it from then on (it is moved,
+        cast and, in int8, has its head quantised in place).
     :param labels: label statistics for de-normalisation.
     :param params: preprocessing parameters (from the checkpoint).
     :param model_id: identifier for ``DockPoseEstimate.model_id``.
@@ -167,12 +171,19 @@ class Estimator:
         self.checkpoint = dict(checkpoint or {})
         self.model = model.eval().to(device=self.device, dtype=self.dtype, memory_format=torch.channels_last)
         self._backbone: nn.Module = _Backbone(self.model)
+        self._head: nn.Module = self.model.classifier
         self.int8_engine: Optional[str] = None
+        #: What the head runs in: ``int8`` or the precision's float type.
+        self.head_precision = "bf16" if precision == "bf16" else "fp32"
         if precision == "int8":
-            from usv_docking.ndpe.quantize import quantized_backbone
+            from usv_docking.ndpe.quantize import head_of, quantized_backbone, quantized_head
 
             self._backbone = quantized_backbone(_Backbone(self.model), params, int8)  # validates it
             self.int8_engine = str(int8.get("engine"))
+            if head_of(int8) == "int8":  # the fp32 head's weights go (the model is the Estimator's)
+                self._head = self.model.classifier = quantized_head(self.model.classifier, inplace=True)
+                self.head_precision = "int8"
+                gc.collect()  # the swapped-out fp32 layers sit in reference cycles: 411 MB on VGG-19
         self.jit = False
         if jit:
             example = torch.zeros((1, 1) + params.shape, device=self.device, dtype=self.dtype)
@@ -213,6 +224,8 @@ class Estimator:
             torch.set_num_threads(int(num_threads))
         ckpt = load_checkpoint(path)
         model, labels, params = model_from_checkpoint(ckpt, path)
+        for k in ("model_state", "resume"):  # copied into the model / not needed: free them before the conversions
+            ckpt.pop(k, None)
         unc = ckpt.get("uncertainty") or {}
         meta = {k: v for k, v in ckpt.items() if k not in ("model_state", "resume", "int8")}
         if isinstance(ckpt.get("int8"), dict):  # (anything else is refused by the Estimator)
@@ -262,9 +275,9 @@ class Estimator:
         with torch.inference_mode():
             f = self._backbone(x)
             if self.mc_samples:
-                det, samples = self.model.forward_head_mc(f, self.mc_samples)
+                det, samples = self.model.forward_head_mc(f, self.mc_samples, self._head)
                 return det.float().cpu().numpy(), samples.float().cpu().numpy()
-            return self.model.classifier(f).float().cpu().numpy(), None
+            return self._head(f).float().cpu().numpy(), None
 
     def predict_prepared(self, batch_u8: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """Estimates for images already through :func:`~usv_docking.ndpe.preprocess.crop_resize`.

@@ -30,7 +30,7 @@ batched forward, plus one deterministic row (the estimate itself).
 
 from __future__ import annotations
 
-from typing import Any, Callable, Dict, List, Sequence, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 import torch
 import torch.nn as nn
@@ -211,19 +211,21 @@ class NDPENet(nn.Module):
         """(B, 1, S, S) normalised images -> (B, 3) normalised (x, y, yaw)."""
         return self.classifier(self.forward_features(x))
 
-    def forward_head_mc(self, f: torch.Tensor, samples: int) -> Tuple[torch.Tensor, torch.Tensor]:
+    def forward_head_mc(self, f: torch.Tensor, samples: int,
+                        head: Optional[nn.Module] = None) -> Tuple[torch.Tensor, torch.Tensor]:
         """Head on features ``f`` (B, D): (deterministic (B, k), MC samples (samples, B, k)).
 
         The layers before the first Dropout see the B rows once (they are the
         same for every sample); from the first Dropout on the rows are
         repeated ``samples`` times with fresh Bernoulli masks, the first B
         rows stay deterministic (dropout off), so one call gives the estimate
-        and its spread.
+        and its spread. ``head``: a stand-in for ``self.classifier`` with the
+        same layer sequence (the int8 copy of :func:`usv_docking.ndpe.quantize.quantized_head`).
         """
         b = f.shape[0]
         x = f
         expanded = False
-        for m in self.classifier:
+        for m in self.classifier if head is None else head:
             if isinstance(m, nn.Dropout):
                 if not expanded:
                     x = torch.cat([x, x.repeat(samples, 1)], 0)

@@ -3,8 +3,13 @@
 On a CPU without native bf16 (AVX2 only) the fp32 backbone is what bounds the
 rate: VGG-19 is 19.6 GMAC a frame. Quantising the convolutions to int8 (weights
 per channel, activations per tensor, PyTorch's FX graph mode on oneDNN or
-fbgemm) runs the same architecture on integer kernels. The head stays fp32,
-eager, so MC dropout keeps working; the backbone's output is dequantised.
+fbgemm) runs the same architecture on integer kernels; the backbone's output
+is dequantised. The head's fully connected layers can run in int8 too
+(dynamic quantisation: weights int8 per output channel, each input's range
+taken as it comes, so they need no calibration; ``head: "int8"`` in the
+calibration, ``ndpe_quantize --head``): VGG-19's first one is 411 MB of fp32
+weights read for every frame. The head stays eager either way, so MC dropout
+keeps working.
 
 The activations' ranges come from calibration on real images (the training or
 held-out dataset): :func:`calibrate` runs them through an observed copy of the
@@ -37,11 +42,16 @@ import torch.nn as nn
 
 from usv_docking.ndpe.preprocess import NdpeError, PreprocessParams, normalize
 
-__all__ = ["ENGINES", "INT8_FORMAT", "available_engine", "calibrate", "calibrate_on_simulator", "quantized_backbone",
-           "simulator_images", "main"]
+__all__ = ["ENGINES", "HEAD_ENGINES", "HEADS", "INT8_FORMAT", "available_engine", "calibrate",
+           "calibrate_on_simulator", "head_of", "quantized_backbone", "quantized_head", "simulator_images", "main"]
 
 #: Quantised engines in order of preference (oneDNN was the fastest on the AVX2 development CPU).
 ENGINES = ("onednn", "x86", "fbgemm")
+#: Engines for the int8 head, in order of preference: on the AVX2 development CPU x86 / fbgemm ran
+#: VGG-19's head (MC 16) in 10 ms against 36-47 ms in fp32; oneDNN's dynamic linear gained nothing.
+HEAD_ENGINES = ("x86", "fbgemm", "onednn")
+#: What the head runs in under int8 (``head`` in the calibration; a calibration without it: fp32).
+HEADS = ("int8", "fp32")
 INT8_FORMAT = "usv_docking.ndpe.int8/1"
 _OBSERVER = "activation_post_process"
 
@@ -78,14 +88,17 @@ def _prepared(backbone: nn.Module, shape: Sequence[int], engine: str) -> nn.Modu
 
 
 def calibrate(backbone: nn.Module, params: PreprocessParams, images: Iterable[np.ndarray],
-              engine: Optional[str] = None, batch: int = 8) -> Dict[str, Any]:
+              engine: Optional[str] = None, batch: int = 8, head: str = "int8") -> Dict[str, Any]:
     """Observe the backbone's activations on ``images``; the checkpoint's ``int8`` entry.
 
     :param backbone: features -> pool -> flatten (``usv_docking.ndpe.infer._Backbone``), fp32.
     :param images: preprocessed uint8 images of ``params.shape`` (:func:`crop_resize`'s output).
-    :returns: ``{"format", "engine", "observers" (tensors), "images"}``.
-    :raises NdpeError: no images, or one of the wrong shape.
+    :param head: ``int8`` (the head's linear layers quantised dynamically at load) or ``fp32``.
+    :returns: ``{"format", "engine", "head", "observers" (tensors), "images"}``.
+    :raises NdpeError: no images, one of the wrong shape, or an unknown ``head``.
     """
+    if head not in HEADS:
+        raise NdpeError("int8 head must be one of %s, got %r" % (", ".join(HEADS), head))
     engine = available_engine(engine)
     prepared = _prepared(backbone, params.shape, engine)
     n = 0
@@ -110,7 +123,44 @@ def calibrate(backbone: nn.Module, params: PreprocessParams, images: Iterable[np
     if n == 0:
         raise NdpeError("int8 calibration needs at least one image")
     observers = {k: v.detach().clone() for k, v in prepared.state_dict().items() if _OBSERVER in k}
-    return {"format": INT8_FORMAT, "engine": engine, "observers": observers, "images": n}
+    return {"format": INT8_FORMAT, "engine": engine, "head": head, "observers": observers, "images": n}
+
+
+def head_of(calibration: Dict[str, Any]) -> str:
+    """What a calibration runs the head in: its ``head``, or fp32 for one written before heads were quantised.
+
+    :raises NdpeError: an unknown value.
+    """
+    head = calibration.get("head", "fp32")
+    if head not in HEADS:
+        raise NdpeError("int8 calibration: head %r, this software knows %s" % (head, ", ".join(HEADS)))
+    return str(head)
+
+
+def quantized_head(classifier: nn.Module, inplace: bool = False) -> nn.Module:
+    """A copy of ``classifier`` with its ``nn.Linear`` layers dynamically quantised to int8 (per output channel).
+
+    Takes and returns fp32; the Dropout layers stay, so MC dropout works on it as on the
+    original. Packed for the first of :data:`HEAD_ENGINES` this torch has; the packed
+    weights keep their engine, so the backbone's engine can differ. ``inplace``: swap the
+    layers of ``classifier`` itself (no second fp32 copy: VGG-19's head is 480 MB).
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from torch.ao.quantization import per_channel_dynamic_qconfig, quantize_dynamic
+
+        have = list(torch.backends.quantized.supported_engines)
+        engine = next((e for e in HEAD_ENGINES if e in have), None)
+        if engine is None:
+            raise NdpeError("this torch has no int8 engine for the head (it has %s)" % ", ".join(have))
+        before = torch.backends.quantized.engine
+        torch.backends.quantized.engine = engine
+        try:
+            head = classifier if inplace else copy.deepcopy(classifier)
+            return quantize_dynamic(head.float().eval(), {nn.Linear: per_channel_dynamic_qconfig},
+                                    inplace=True).eval()
+        finally:
+            torch.backends.quantized.engine = before
 
 
 def quantized_backbone(backbone: nn.Module, params: PreprocessParams, calibration: Any) -> nn.Module:
@@ -165,7 +215,7 @@ def simulator_images(n: int, seed: int = 20000, per_scene: int = 8) -> Iterable[
 
 
 def calibrate_on_simulator(backbone: nn.Module, params: PreprocessParams, n: int, seed: int = 0,
-                           engine: Optional[str] = None, progress: bool = False) -> Dict[str, Any]:
+                           engine: Optional[str] = None, progress: bool = False, head: str = "int8") -> Dict[str, Any]:
     """:func:`calibrate` on ``n`` :func:`simulator_images` (seed ``20000 + seed``), through the one preprocessing.
 
     What ``ndpe_quantize --sim`` and the bench's int8 models use; the result says ``data: simulator``.
@@ -176,7 +226,7 @@ def calibrate_on_simulator(backbone: nn.Module, params: PreprocessParams, n: int
 
     frames = (crop_resize(img, params) for img in simulator_images(n, 20000 + seed))
     cal = calibrate(backbone, params, tqdm(frames, total=n, desc="calibrating", unit="img", disable=not progress),
-                    engine=engine)
+                    engine=engine, head=head)
     cal.update(data="simulator", seed=seed)
     return cal
 
@@ -222,6 +272,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                      help="calibrate on simulator frames with the dock in view instead (no dataset needed)")
     p.add_argument("--images", type=int, default=256, help="calibration images, drawn at random [%(default)s]")
     p.add_argument("--engine", choices=ENGINES, help="int8 engine [the first of %s this torch has]" % ", ".join(ENGINES))
+    p.add_argument("--head", choices=HEADS, default="int8",
+                   help="the head's linear layers in int8 (dynamic, no calibration needed) or fp32 [%(default)s]")
     p.add_argument("--out", "-o", required=True, help="the calibrated checkpoint to write")
     p.add_argument("--eval", nargs="+", metavar="DIR",
                    help="held-out folders: evaluate fp32 and int8 on them and print both (the cost of int8)")
@@ -240,18 +292,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         model, _, params = model_from_checkpoint(ckpt, a.checkpoint)
         t0 = time.monotonic()
         if a.sim:
-            cal = calibrate_on_simulator(_Backbone(model), params, a.images, a.seed, a.engine, progress=True)
+            cal = calibrate_on_simulator(_Backbone(model), params, a.images, a.seed, a.engine, progress=True,
+                                         head=a.head)
         else:
             records = _sample_records(a.data, a.images, a.seed)
             cal = calibrate(_Backbone(model), params, tqdm(_images(records, params), total=len(records),
-                                                             desc="calibrating", unit="img"), engine=a.engine)
+                                                             desc="calibrating", unit="img"), engine=a.engine,
+                            head=a.head)
             cal.update(data=[os.path.abspath(d) for d in a.data], seed=a.seed)
         cal["source"] = os.path.abspath(a.checkpoint)
         quantized_backbone(_Backbone(model), params, cal)  # it converts: fail here, not in the node
         out = dict(ckpt, int8=cal)
         save_checkpoint(out, a.out)
-        print("ndpe_quantize: %s: %d images, engine %s, %.0f s -> %s"
-              % (a.checkpoint, cal["images"], cal["engine"], time.monotonic() - t0, a.out))
+        print("ndpe_quantize: %s: %d images, engine %s, head %s, %.0f s -> %s"
+              % (a.checkpoint, cal["images"], cal["engine"], cal["head"], time.monotonic() - t0, a.out))
         if a.eval:
             from usv_docking.ndpe.evaluate import evaluate
             from usv_docking.ndpe.infer import Estimator

@@ -18,7 +18,8 @@ Publishes
 Parameters
     ``~model`` (path to the checkpoint; required), ``~device`` (cpu | cuda |
     auto, cpu), ``~precision`` (auto | fp32 | bf16 | int8, auto: int8 for a
-    checkpoint ``ndpe_quantize`` calibrated, bf16 where the CPU has it
+    checkpoint ``ndpe_quantize`` calibrated, its head too unless it was
+    calibrated with ``--head fp32``, bf16 where the CPU has it
     natively, else fp32), ``~mc_samples`` (int, -1 = the checkpoint's; 0 = no
     uncertainty), ``~threads`` (int, 0 = torch's default), ``~tf_timeout``
     (s, 0.1), ``~world_frame``, ``~base_frame`` (frames.yaml). The checkpoint
@@ -87,8 +88,8 @@ class NdpeNode:
         self.worker = threading.Thread(target=self.work, name="ndpe_worker", daemon=True)
         self.worker.start()
         rospy.Subscriber("image", Image, self.on_image, queue_size=1, buff_size=2 ** 24)
-        rospy.loginfo("ndpe: model %s (%s) on %s, %s", self.est.model_id, self.est.arch, param("device", "cpu", str),
-                      self.est.precision)
+        rospy.loginfo("ndpe: model %s (%s) on %s, %s (head %s)", self.est.model_id, self.est.arch,
+                      param("device", "cpu", str), self.est.precision, self.est.head_precision)
 
     def on_image(self, msg):
         with self.cond:
@@ -163,6 +164,7 @@ class NdpeNode:
             stat.add(k, str(c[k]))
         stat.add("model", self.est.model_id)
         stat.add("precision", self.est.precision)
+        stat.add("head precision", self.est.head_precision)
         return stat
 
 
