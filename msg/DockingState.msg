@@ -30,5 +30,15 @@ float64 heading_error
 uint32 accepted_estimates
 uint32 rejected_estimates
 
+# How often the recovery rules fired since start (docs/pbvs.md, "Stalls"): wedged at the
+# mouth, backing out; stalled near the back wall, pushing in; taken as touching the back
+# wall (the dock belief moved there); FINAL sent back to APPROACH; (re)searches for the
+# dock, the first included.
+uint32 back_outs
+uint32 push_ins
+uint32 touches
+uint32 reapproaches
+uint32 searches
+
 # Human-readable explanation of the current phase or last transition.
 string reason

@@ -14,7 +14,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "src"))
 
 from usv_docking.geometry import Pose2D  # noqa: E402
-from usv_docking.nodes.trial import RULE_COUNTS, event_counts, outcome_record, reason_kind, run_trial  # noqa: E402
+from usv_docking.nodes.trial import RULE_COUNTS, outcome_record, reason_kind, rule_counts, run_trial  # noqa: E402
 
 
 def test_reason_kind_blanks_the_numbers_only():
@@ -25,28 +25,12 @@ def test_reason_kind_blanks_the_numbers_only():
     assert reason_kind("") == "" and reason_kind(None) == ""
 
 
-def test_event_counts_count_each_rule_once_per_firing():
-    ev = [[0.0, "SEARCH", "started: searching for the dock"],
-          [2.0, "APPROACH", "dock found at (1.00, 2.00, 3 deg): approaching the pre-dock point"],
-          [9.0, "ALIGN", "at the pre-dock point (0.30 m): turning onto the dock axis"],
-          [12.0, "FINAL", "aligned (heading error 2.0 deg, 0.05 m off the axis): going in"],
-          [13.0, "FINAL", "FINAL: 3.00 m to go, 0.05 m off the axis, heading error 2.0 deg"],
-          # one back-out: its first cycle and the cycles after it are worded differently
-          [20.0, "FINAL", "FINAL: no progress for 3.0 s with 1.40 m to go: wedged at the mouth, backing out; "
-                          "a side on the left arm's tip: dock belief moved 0.30 m across"],
-          [20.1, "FINAL", "FINAL: wedged at the mouth, backing out (0.29 m to go back)"],
-          [24.0, "APPROACH", "backed off the arm 0.60 m off the axis, heading error 5 deg: beyond the final "
-                             "approach's bounds, approaching the pre-dock point again"],
-          [30.0, "FINAL", "aligned (heading error 1.0 deg, 0.02 m off the axis): going in"],
-          [40.0, "FINAL", "FINAL: no progress for 3.0 s with 0.20 m to go: pushing in"],
-          [41.0, "FINAL", "FINAL: 0.10 m to go, 0.02 m off the axis, heading error 1.0 deg (committed)"],
-          [42.0, "FINAL", "FINAL: no progress for 3.0 s with 0.10 m to go: pushing in"],
-          [45.0, "FINAL", "FINAL: touching the back wall: dock belief moved 0.22 m along its axis, 0.00 m across"],
-          [46.0, "DOCKED", "docked: footprint 0.20 m inside the area, heading error 1.0 deg"]]
-    c = event_counts(ev)
-    assert c == {"back_outs": 1, "push_ins": 2, "touches": 1, "reapproaches": 1, "searches": 1}
-    assert set(c) == set(RULE_COUNTS)
-    assert event_counts([]) == dict.fromkeys(RULE_COUNTS, 0)
+def test_rule_counts_come_from_the_last_docking_state():
+    from usv_docking.msg import DockingState
+
+    st = DockingState(back_outs=1, push_ins=2, touches=1, reapproaches=1, searches=3)
+    assert rule_counts(st) == {"back_outs": 1, "push_ins": 2, "touches": 1, "reapproaches": 1, "searches": 3}
+    assert rule_counts(None) == dict.fromkeys(RULE_COUNTS, 0)  # no state heard: nothing fired that we know of
 
 
 def test_trial_records_every_estimate_with_the_true_dock():
@@ -96,5 +80,6 @@ def test_trial_records_every_estimate_with_the_true_dock():
     docked = next(e for e in ev if e[1] == "DOCKED")
     assert docked[2].startswith("docked:") and abs(docked[4]) < 0.75, docked
     assert all(isinstance(r[k], int) for k in RULE_COUNTS)
+    assert r["searches"] >= 1  # the supervisor's own count, through DockingState: every docking starts searching
     assert set(outcome_record(r)).isdisjoint(("path", "trace", "events", "estimates", "true_dock"))
     assert outcome_record(r)["accepted_estimates"] == r["accepted_estimates"]

@@ -255,8 +255,10 @@ def test_a_long_hold_forgets_the_belief_and_searches_again_then_aborts():
     s.update(35.0, boat, fs())
     out = s.update(51.0, boat, fs(holding=True, hold_since=35.5, hold_reason="jump"))
     assert out.phase == ABORTED and "on hold" in out.reason
+    assert s.rule_counts["searches"] == 3  # the first search and the two re-searches
     # start() begins a fresh count.
     assert s.start(60.0) and s.update(60.1, boat, fs()).phase == APPROACH
+    assert s.rule_counts == {"back_outs": 0, "push_ins": 0, "touches": 0, "reapproaches": 0, "searches": 1}
     assert s.update(76.0, boat, fs(holding=True, hold_since=60.5)).phase == SEARCH
 
 
@@ -460,6 +462,7 @@ def test_a_hull_stalled_just_short_of_the_goal_pushes_then_takes_the_back_wall_a
     reasons = [s.update(t + 3.1 + 0.1 * k, boat, fs()).reason for k in range(40)]
     touched = [k for k, r in enumerate(reasons) if "touching the back wall" in r]
     assert len(touched) == 1 and s.touches == 1
+    assert s.rule_counts == {"back_outs": 0, "push_ins": 1, "touches": 1, "reapproaches": 0, "searches": 1}
     assert all("pushing in" in r for r in reasons[:touched[0]])  # 3 s of pushing first
     assert 2.5 <= 0.1 * touched[0] <= 3.5
     new_dock = s.take_relocation()
@@ -533,6 +536,8 @@ def test_wedged_again_after_moving_the_belief_across_backs_out_to_the_commit_lin
     assert s.take_relocation() is None and s.wedges == 1
     out = s.update(t + 12.0, moved.compose(Pose2D.make(-2.1, -0.3, 0.0)), frozen)
     assert out.phase == APPROACH and "backed out" in out.reason and not s.freeze_belief
+    # Two back-outs and one re-approach, counted once each however many cycles they lasted.
+    assert s.rule_counts == {"back_outs": 2, "push_ins": 0, "touches": 0, "reapproaches": 1, "searches": 1}
     # A new final approach may move the belief across once again.
     assert s._wedge_moves == 0
 

@@ -149,6 +149,8 @@ class PbvsNode:
         s.goal.x, s.goal.y, s.goal.theta = out.goal if out.goal is not None else nan
         s.distance_error, s.heading_error = out.distance_error, out.heading_error
         s.accepted_estimates, s.rejected_estimates = fs.accepted, fs.rejected
+        for rule, n in self.supervisor.rule_counts.items():
+            setattr(s, rule, n)
         s.reason = out.reason
         self.state_pub.publish(s)
 

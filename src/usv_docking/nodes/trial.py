@@ -23,6 +23,8 @@ import threading
 import time
 from typing import Dict, List, Optional
 
+from usv_docking.pbvs.supervisor import RULES
+
 CONTACT_LIMIT = 0.5  # [m/s]
 
 
@@ -48,35 +50,14 @@ def reason_kind(reason: str) -> str:
     return _NUMBER.sub("#", reason or "")
 
 
-#: The per-trial counts :func:`event_counts` gives (each also a key of the trial's result).
-RULE_COUNTS = ("back_outs", "push_ins", "touches", "reapproaches", "searches")
+#: How often each recovery rule fired in a trial (each a key of the trial's result): the
+#: supervisor's own counts, from the last ``/pbvs/state`` (DockingState's fields of these names).
+RULE_COUNTS = RULES
 
 
-def event_counts(events: List) -> Dict[str, int]:
-    """How often the recovery rules fired in one trial, from its ``events`` ([t, phase, reason, ...]).
-
-    ``back_outs``: wedged at the mouth, backing out; ``push_ins``: no progress, pushing in;
-    ``touches``: taken as touching the back wall (the belief moved there);
-    ``reapproaches``: sent back to APPROACH after FINAL began (any of the rules that do it);
-    ``searches``: times the dock was (re)searched for.
-    """
-    c = dict.fromkeys(RULE_COUNTS, 0)
-    prev, prev_reason = None, ""
-    for e in events:
-        phase, reason = e[1], e[2] or ""
-        # A rule's first cycle and the cycles after it word the reason differently: count entries.
-        if "backing out" in reason and "backing out" not in prev_reason:
-            c["back_outs"] += 1
-        if "pushing in" in reason and "pushing in" not in prev_reason:
-            c["push_ins"] += 1
-        if "touching the back wall" in reason:
-            c["touches"] += 1
-        if phase == "APPROACH" and prev == "FINAL":
-            c["reapproaches"] += 1
-        if phase == "SEARCH" and prev != "SEARCH":
-            c["searches"] += 1
-        prev, prev_reason = phase, reason
-    return c
+def rule_counts(state) -> Dict[str, int]:
+    """The recovery rules' counts from a DockingState (all 0 without one)."""
+    return {k: int(getattr(state, k)) if state is not None else 0 for k in RULE_COUNTS}
 
 
 def outcome_record(result: Dict) -> Dict:
@@ -223,7 +204,7 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_esti
               "accepted_estimates": state.accepted_estimates if state else 0,
               "rejected_estimates": state.rejected_estimates if state else 0,
               "path": st["path"], "trace": st["trace"], "events": st["events"], "wall_s": time.monotonic() - wall0}
-    result.update(event_counts(st["events"]))
+    result.update(rule_counts(state))
     if record_estimates:
         result.update(estimates=st["estimates"], true_dock=list(dock) if dock is not None else None)
     if truth is not None and dock is not None:

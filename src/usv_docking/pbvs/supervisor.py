@@ -341,6 +341,14 @@ def load_pbvs_config(params: Optional[Mapping[str, Any]]) -> PbvsConfig:
 # --------------------------------------------------------------------------- outputs
 
 
+#: The recovery rules the supervisor counts per docking (:attr:`DockingSupervisor.rule_counts`,
+#: DockingState's fields of the same names): ``back_outs`` wedged at the mouth, backing out;
+#: ``push_ins`` stalled near the back wall, pushing in; ``touches`` taken as touching the back
+#: wall (the belief moved there); ``reapproaches`` FINAL sent back to APPROACH; ``searches``
+#: (re)searches for the dock, the first included.
+RULES = ("back_outs", "push_ins", "touches", "reapproaches", "searches")
+
+
 class Output(NamedTuple):
     """One supervisor cycle's result (what DockingState carries, plus the dock-frame view).
 
@@ -421,8 +429,8 @@ class DockingSupervisor:
         #: Wedge re-localisations since construction.
         self.wedges = 0
         self._wedge_moves = 0  # across-moves in this final approach
-        #: Touch re-localisations since construction (a statistic for trials and tests).
-        self.touches = 0
+        #: How often each of :data:`RULES` fired since :meth:`start` (what DockingState reports).
+        self.rule_counts: Dict[str, int] = dict.fromkeys(RULES, 0)
         self._researches = 0  # re-searches after long holds since start
 
     @classmethod
@@ -432,12 +440,18 @@ class DockingSupervisor:
         return cls(config_from_mapping(SupervisorConfig, supervisor, "supervisor"),
                    config_from_mapping(GeometryConfig, geometry, "geometry"))
 
+    @property
+    def touches(self) -> int:
+        """Touches of the back wall since :meth:`start` (``rule_counts["touches"]``)."""
+        return self.rule_counts["touches"]
+
     # -- commands -------------------------------------------------------------
 
     def start(self, t: float) -> bool:
         """Begin docking (IDLE, DOCKED or ABORTED -> SEARCH). False if already docking."""
         if self.phase not in (IDLE, DOCKED, ABORTED):
             return False
+        self.rule_counts = dict.fromkeys(RULES, 0)
         self._goto(t, SEARCH, "started: searching for the dock")
         self._t_start = t
         self._researches = 0
@@ -522,6 +536,10 @@ class DockingSupervisor:
         if (self.phase, phase) not in ALLOWED_TRANSITIONS:
             raise SupervisorError("transition %s -> %s is not allowed" % (PHASE_NAMES[self.phase], PHASE_NAMES[phase]))
         self.transitions.append(Transition(t, self.phase, phase, reason))
+        if phase == SEARCH and self.phase != SEARCH:
+            self.rule_counts["searches"] += 1
+        elif phase == APPROACH and self.phase == FINAL:
+            self.rule_counts["reapproaches"] += 1
         self.phase = phase
         self.reason = reason
         self._t_phase = t
@@ -741,10 +759,12 @@ class DockingSupervisor:
                     return True
             self._push = (t, b.x)
             self._last_push_x = b.x
+            self.rule_counts["push_ins"] += 1
             self._goal = belief.compose(Pose2D(b.x + c.touch_push_distance, b.y, 0.0))
             self.reason = "FINAL: no progress for %.1f s with %.2f m to go: pushing in" % (c.stall_time, to_go)
             return True
         self._backout_since = t
+        self.rule_counts["back_outs"] += 1
         y_wedge = self._wedge_offset(b) if self._wedge_moves < c.wedge_moves_max else None
         moved = ""
         if y_wedge is not None:
@@ -784,7 +804,7 @@ class DockingSupervisor:
         self._touch_x = x_touch
         # The boat in D is (x_touch, y_touch, b.yaw): W_T_D = W_T_B * (D_T_B)^-1, D's yaw unchanged.
         self._relocation = world_T_base.compose(Pose2D.make(x_touch, y_touch, b.yaw).inverse())
-        self.touches += 1
+        self.rule_counts["touches"] += 1
         self._goal = self._carrot(belief, b)  # the moved belief takes over from the next cycle
         self.reason = ("FINAL: touching the back wall: dock belief moved %.2f m along its axis, %.2f m across"
                        % (x_touch - b.x, b.y - y_touch))
