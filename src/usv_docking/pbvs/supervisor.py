@@ -134,6 +134,7 @@ __all__ = [
     "PbvsConfig",
     "load_pbvs_config",
     "Output",
+    "RULES",
     "Transition",
     "DockingSupervisor",
     "sync_filter",
