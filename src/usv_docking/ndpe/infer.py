@@ -38,7 +38,6 @@ Not thread-safe: call :meth:`Estimator.predict` from one worker thread.
 
 from __future__ import annotations
 
-import gc
 import logging
 import time
 import warnings
@@ -183,7 +182,6 @@ class Estimator:
             if head_of(int8) == "int8":  # the fp32 head's weights go (the model is the Estimator's)
                 self._head = self.model.classifier = quantized_head(self.model.classifier, inplace=True)
                 self.head_precision = "int8"
-                gc.collect()  # the swapped-out fp32 layers sit in reference cycles: 411 MB on VGG-19
         self.jit = False
         if jit:
             example = torch.zeros((1, 1) + params.shape, device=self.device, dtype=self.dtype)
@@ -227,7 +225,7 @@ class Estimator:
         for k in ("model_state", "resume"):  # copied into the model / not needed: free them before the conversions
             ckpt.pop(k, None)
         unc = ckpt.get("uncertainty") or {}
-        meta = {k: v for k, v in ckpt.items() if k not in ("model_state", "resume", "int8")}
+        meta = {k: v for k, v in ckpt.items() if k != "int8"}
         if isinstance(ckpt.get("int8"), dict):  # (anything else is refused by the Estimator)
             meta["int8"] = {k: v for k, v in ckpt["int8"].items() if k != "observers"}
         meta["path"] = path

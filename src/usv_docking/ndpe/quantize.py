@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import gc
 import os
 import sys
 import time
@@ -143,7 +144,8 @@ def quantized_head(classifier: nn.Module, inplace: bool = False) -> nn.Module:
     Takes and returns fp32; the Dropout layers stay, so MC dropout works on it as on the
     original. Packed for the first of :data:`HEAD_ENGINES` this torch has; the packed
     weights keep their engine, so the backbone's engine can differ. ``inplace``: swap the
-    layers of ``classifier`` itself (no second fp32 copy: VGG-19's head is 480 MB).
+    layers of ``classifier`` itself (no second fp32 copy: VGG-19's head is 480 MB); the
+    swapped-out fp32 layers sit in reference cycles, so they are collected here.
     """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -157,10 +159,12 @@ def quantized_head(classifier: nn.Module, inplace: bool = False) -> nn.Module:
         torch.backends.quantized.engine = engine
         try:
             head = classifier if inplace else copy.deepcopy(classifier)
-            return quantize_dynamic(head.float().eval(), {nn.Linear: per_channel_dynamic_qconfig},
-                                    inplace=True).eval()
+            head = quantize_dynamic(head.float().eval(), {nn.Linear: per_channel_dynamic_qconfig}, inplace=True)
         finally:
             torch.backends.quantized.engine = before
+    if inplace:
+        gc.collect()  # else VGG-19's 411 MB first layer stays resident until the next collection
+    return head.eval()
 
 
 def quantized_backbone(backbone: nn.Module, params: PreprocessParams, calibration: Any) -> nn.Module:

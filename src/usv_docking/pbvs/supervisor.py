@@ -432,7 +432,6 @@ class DockingSupervisor:
         self._wedge_moves = 0  # across-moves in this final approach
         #: How often each of :data:`RULES` fired since :meth:`start` (what DockingState reports).
         self.rule_counts: Dict[str, int] = dict.fromkeys(RULES, 0)
-        self._researches = 0  # re-searches after long holds since start
 
     @classmethod
     def from_params(cls, supervisor: Optional[Mapping[str, Any]] = None,
@@ -455,7 +454,6 @@ class DockingSupervisor:
         self.rule_counts = dict.fromkeys(RULES, 0)
         self._goto(t, SEARCH, "started: searching for the dock")
         self._t_start = t
-        self._researches = 0
         self._reset_requested = False
         return True
 
@@ -572,11 +570,11 @@ class DockingSupervisor:
         elif fs.holding and fs.hold_since is not None and t - fs.hold_since > c.hold_abort_timeout:
             held = "dock estimate on hold for %.1f s (%s)" % (t - fs.hold_since, fs.hold_reason)
             committed = (self.phase == FINAL and self._last_b is not None and self._last_b.x >= self.commit_x)
-            if self._researches < c.hold_research_max and not committed:
-                self._researches += 1
+            researches = self.rule_counts["searches"] - 1  # since start (whose search is the first)
+            if researches < c.hold_research_max and not committed:
                 self._reset_requested = True
                 self._goto(t, SEARCH, "%s: forgetting the dock, searching again (%d of %d)" % (
-                    held, self._researches, c.hold_research_max))
+                    held, researches + 1, c.hold_research_max))
             else:
                 self._goto(t, ABORTED, "aborted: " + held)
 
