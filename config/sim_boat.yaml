@@ -51,15 +51,16 @@ contact:
 camera:
   width: 848                     # [px] paper: fisheye image 848 x 800
   height: 800                    # [px] paper
-  # Pure equidistant model (r = f * theta). f follows from the paper's 173 deg
-  # diagonal FOV: f = hypot(424, 400) px / (86.5 deg in rad) = 386.1 px. The real
-  # T265 calibration (fx ~ 285 px) needs its Kannala-Brandt coefficients and a
-  # vignetted image circle to reach the same coverage; with zero coefficients,
-  # 386 px is what gives the paper's field of view over the full frame.
-  diagonal_fov_deg: 173.0        # [deg] paper: "diagonal FOV of a fisheye image is 173 degrees"
-  cx: 423.5                      # [px] estimate: image centre ((848 - 1) / 2); T265 units are within a few px
-  cy: 399.5                      # [px] estimate: image centre ((800 - 1) / 2)
-  distortion: [0.0, 0.0, 0.0, 0.0]  # [-] equidistant k1..k4 (Kannala-Brandt); zero = pure r = f theta
+  # A factory T265 fisheye1 calibration (realsense-ros camera_info): Kannala-Brandt
+  # ("equidistant") with k1..k4, and the lens's 163 deg field of view, whose
+  # image circle (~384 px radius) sits inside the frame; outside it the sensor
+  # is dark. The simulator publishes exactly these on camera_info.
+  fx: 284.9                      # [px] T265 factory calibration (typical unit)
+  fy: 283.0                      # [px] T265 factory calibration (typical unit)
+  cx: 422.0                      # [px] T265 factory calibration (typical unit)
+  cy: 398.0                      # [px] T265 factory calibration (typical unit)
+  distortion: [-0.014, 0.060, -0.055, 0.011]  # [-] Kannala-Brandt k1..k4 (T265 typical)
+  fov_deg: 163.0                 # [deg] Intel T265 datasheet: 163 +- 5 deg; the image circle
   rate_hz: 30.0                  # [Hz] paper: "refreshed as 30 FPS"
   mount_x: 0.45                  # [m] camera ahead of base_link; config/frames.yaml base_in_pose_frame (-0.45 m)
   mount_y: 0.0                   # [m] on the centreline (paper: T265 on the front of the USV)

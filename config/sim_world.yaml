@@ -26,9 +26,8 @@ waves:
   heave_amplitude: 0.01          # [m] estimate: 1 cm heave of the camera
   heave_period: 1.8              # [s] estimate
 
+# Where scenes put the dock; its shape is config/dock.yaml.
 dock:
-  block_size: 0.5                # [m] paper: 16 floating 0.5 m blocks
-  freeboard: 0.3                 # [m] estimate: a 0.5 m float cube rides with ~0.2 m draft
   distance: [3.0, 8.0]           # [m] range of the dock origin's distance from the world origin (Scene.random)
   yaw: [-3.14159, 3.14159]       # [rad] range of the dock yaw in W (Scene.random)
 

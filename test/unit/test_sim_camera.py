@@ -39,12 +39,37 @@ def test_distortion_coefficients_change_the_radius_as_the_model_says():
     np.testing.assert_allclose(cam.project(np.array([[1.0, 0.0, 1.0]]))[0], [424.0 + r, 400.0], atol=1e-9)
 
 
-def test_shipped_camera_has_the_papers_173_degree_diagonal():
-    cam = FisheyeCamera.from_params(load_boat_config().camera)
-    assert (cam.width, cam.height) == (848, 800)
+def test_papers_173_degree_diagonal_gives_386_px_equidistant():
+    cam = FisheyeCamera.from_fov(848, 800, 173.0, 423.5, 399.5)
     assert cam.fx == pytest.approx(math.hypot(424.0, 400.0) / math.radians(86.5), rel=1e-9)
     assert cam.fx == pytest.approx(386.1, abs=0.1)
     assert math.degrees(cam.diagonal_fov()) == pytest.approx(173.0, abs=1e-6)
+
+
+def test_shipped_camera_is_a_t265_calibration_with_an_image_circle_inside_the_frame():
+    cam = FisheyeCamera.from_params(load_boat_config().camera)
+    assert (cam.width, cam.height) == (848, 800)
+    assert 270 < cam.fx < 300 and 270 < cam.fy < 300 and any(cam.distortion)
+    assert math.degrees(2 * cam.theta_max) == pytest.approx(163.0)
+    # The circle's edge: straight up from the principal point lies on the sensor, the corners do not.
+    edge = cam.project(np.array([[0.0, -math.sin(cam.theta_max), math.cos(cam.theta_max)]]))[0]
+    assert 0.0 < edge[1] < cam.cy - 300
+    corner_ray = cam.unproject(np.array([[0.0, 0.0]]))
+    assert cam.theta(corner_ray)[0] > cam.theta_max
+    assert not cam.in_view(corner_ray * 5.0)[0] and cam.in_view(np.array([[0.0, 0.0, 5.0]]))[0]
+
+
+def test_projection_beyond_the_lens_field_of_view_stays_monotonic():
+    cam = FisheyeCamera.from_params(load_boat_config().camera)
+    th = np.linspace(0.0, math.radians(175.0), 400)
+    r = cam.distort(th)
+    assert np.all(np.diff(r) > 0)  # nothing behind the circle folds back into it
+    np.testing.assert_allclose(cam.undistort(r), th, atol=1e-9)
+
+
+def test_a_calibration_that_bends_back_inside_its_field_of_view_is_refused():
+    with pytest.raises(ValueError, match="not monotonic"):
+        FisheyeCamera(848, 800, 285.0, 285.0, 424.0, 400.0, (0.0, 0.0, -0.2, 0.0), fov=math.radians(170.0))
 
 
 @settings(max_examples=200, deadline=None)
@@ -91,7 +116,7 @@ def test_camera_info_carries_the_intrinsics_used():
     info = cam.camera_info()
     assert info.distortion_model == "equidistant"
     assert (info.width, info.height) == (848, 800)
-    assert info.D == [0.0, 0.0, 0.0, 0.0]
+    assert info.D == list(cam.distortion)
     assert info.K == [cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0]
     assert info.P[:3] == [cam.fx, 0.0, cam.cx] and info.P[5:7] == [cam.fy, cam.cy]
     np.testing.assert_allclose(np.array(info.K).reshape(3, 3), cam.K)

@@ -33,7 +33,7 @@ def test_shipped_files_load():
     w = C.load_world_config()
     assert b.hull.mass == 18.0 and b.camera.width == 848 and b.vio.rate_hz == 200.0
     assert w.wind.mean_speed == 3.36  # paper: average wind of the trials
-    assert w.dock.block_size == 0.5
+    assert w.dock.distance == (3.0, 8.0)
 
 
 @pytest.mark.parametrize("path,top", [(BOAT_YAML, C.BoatConfig), (WORLD_YAML, C.WorldConfig)])

@@ -11,6 +11,7 @@ import pytest
 from usv_docking.geometry import Pose2D
 from usv_docking.sim.config import load_boat_config, load_world_config
 from usv_docking.sim.dynamics import BoatSimulator, BoatState, DockContact, OrientedRect
+from usv_docking.dock_model import load_dock_model
 from usv_docking.sim.world import DockLayout
 
 pytestmark = pytest.mark.py38
@@ -23,7 +24,7 @@ CALM = dataclasses.replace(
     current=dataclasses.replace(WORLD.current, speed=0.0),
 )
 DOCK = Pose2D(3.0, -2.0, 0.7)  # an arbitrary dock pose: the maths must not assume D = W
-LAYOUT = DockLayout.from_params(WORLD.dock)
+LAYOUT = load_dock_model()
 DT = 1.0 / 200.0
 TOL = 0.02  # [m] how far the hull may sink into a cube within one substep
 

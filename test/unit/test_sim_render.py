@@ -20,7 +20,11 @@ from usv_docking.sim.world import Scene
 
 BOAT = load_boat_config()
 WORLD = load_world_config()
-CAM = FisheyeCamera.from_params(BOAT.camera)
+# The renderer's geometry is checked on a centred pure-equidistant lens (the paper's 173 deg
+# diagonal), where symmetry and the image border are simple to state; the shipped T265
+# calibration's image circle has its own test below.
+CAM = FisheyeCamera.from_fov(848, 800, 173.0, 423.5, 399.5)
+T265 = FisheyeCamera.from_params(BOAT.camera)
 MOUNT = CameraMount.from_params(BOAT.camera)
 DOCK = Pose2D(2.0, 1.0, 0.6)
 QUIET = dataclasses.replace(WORLD.render, noise_std=0.0)
@@ -126,6 +130,17 @@ def test_dock_at_the_image_border_is_cut_off_there(r):
     assert mask[:, 0].any() and not mask[:, -1].any()
     img = r.render(pose, 0.0)
     assert img.shape == (800, 848)
+
+
+def test_the_shipped_lens_is_dark_outside_its_image_circle():
+    r = Renderer(Scene.random(4, WORLD, dock_pose=DOCK), T265, MOUNT, QUIET)
+    img = r.render(_at(Pose2D(-4.0, 0.0, 0.0)), 0.0)
+    th = T265.theta(T265.ray_lut(1).reshape(-1, 3)).reshape(img.shape)
+    outside = th > T265.theta_max + 2.0 / T265.fx
+    inside = th < T265.theta_max - 2.0 / T265.fx
+    assert outside[0, 0] and outside.mean() > 0.1
+    assert img[outside].max() == 0
+    assert img[inside].mean() > 40
 
 
 def test_nothing_behind_the_camera_is_drawn(r):

@@ -50,6 +50,7 @@ __all__ = [
     "make_checkpoint",
     "save_checkpoint",
     "load_checkpoint",
+    "read_checkpoint_file",
     "model_from_checkpoint",
     "state_dict_sha256",
     "plain",
@@ -203,6 +204,24 @@ def save_checkpoint(ckpt: Mapping[str, Any], path: str) -> str:
     return path
 
 
+def read_checkpoint_file(path: str, map_location: str = "cpu") -> Any:
+    """The object in a torch file, loaded with ``weights_only=True`` (no pickled code runs).
+
+    :raises NdpeError: missing, not a regular file, or not a readable (safe) torch file.
+    """
+    if not os.path.exists(path):
+        raise NdpeError("NDPE checkpoint %s: no such file" % path)
+    if not os.path.isfile(path):
+        raise NdpeError("NDPE checkpoint %s: not a regular file" % path)
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # noqa: BLE001 - torch.load raises many types (RuntimeError, UnpicklingError, EOFError, ...) for a bad file
+        raise NdpeError(
+            "NDPE checkpoint %s: not a readable torch checkpoint (corrupt, truncated or unsafe?): %s"
+            % (path, _reason(e))
+        ) from e
+
+
 def load_checkpoint(path: str, map_location: str = "cpu") -> Dict[str, Any]:
     """Read and validate a checkpoint written by :func:`save_checkpoint`.
 
@@ -213,18 +232,7 @@ def load_checkpoint(path: str, map_location: str = "cpu") -> Dict[str, Any]:
 
     :raises NdpeError: with the path and what is wrong.
     """
-    if not os.path.exists(path):
-        raise NdpeError("NDPE checkpoint %s: no such file" % path)
-    if not os.path.isfile(path):
-        raise NdpeError("NDPE checkpoint %s: not a regular file" % path)
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as e:  # noqa: BLE001 - torch.load raises many types (RuntimeError, UnpicklingError, EOFError, ...) for a bad file
-        raise NdpeError(
-            "NDPE checkpoint %s: not a readable torch checkpoint (corrupt, truncated or unsafe?): %s"
-            % (path, _reason(e))
-        ) from e
-    return validate_checkpoint(ckpt, path)
+    return validate_checkpoint(read_checkpoint_file(path, map_location), path)
 
 
 def _reason(e: BaseException) -> str:

@@ -130,10 +130,12 @@ class CameraParams:
 
     width: int = _param("px", 16, 8192, kind="int")
     height: int = _param("px", 16, 8192, kind="int")
-    diagonal_fov_deg: float = _param("deg", 10.0, 240.0)
+    fx: float = _param("px", 1.0, 8192.0)
+    fy: float = _param("px", 1.0, 8192.0)
     cx: float = _param("px", 0.0, 8192.0)
     cy: float = _param("px", 0.0, 8192.0)
     distortion: Tuple[float, float, float, float] = _param("-", -1.0, 1.0, kind="floats", size=4)
+    fov_deg: float = _param("deg", 10.0, 360.0)
     rate_hz: float = _param("Hz", 0.0, 1000.0, lo_open=True)
     mount_x: float = _param("m", -10.0, 10.0)
     mount_y: float = _param("m", -10.0, 10.0)
@@ -217,10 +219,8 @@ class WaveParams:
 
 @dataclasses.dataclass(frozen=True)
 class DockParams:
-    """The U dock of 16 floating cubes and how its pose is randomised per scene."""
+    """How the dock's pose is randomised per scene (its shape is ``config/dock.yaml``)."""
 
-    block_size: float = _param("m", 0.0, 5.0, lo_open=True)
-    freeboard: float = _param("m", 0.0, 5.0, lo_open=True)
     distance: Tuple[float, float] = _param("m", 0.0, 1e3, kind="range")
     yaw: Tuple[float, float] = _param("rad", -math.pi, math.pi, kind="range")
 

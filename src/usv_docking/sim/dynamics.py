@@ -51,6 +51,7 @@ from usv_docking.sim.config import (
     WindParams,
     WorldConfig,
 )
+from usv_docking.dock_model import load_dock_model
 from usv_docking.sim.world import DockLayout
 
 __all__ = [
@@ -501,7 +502,7 @@ class BoatSimulator:
         self.wind = WindModel(world.wind, seed)
         self.waves = WaveMotion(world.waves, seed)
         self.current = _current_velocity(world.current)
-        layout = dock_layout if dock_layout is not None else DockLayout.from_params(world.dock)
+        layout = dock_layout if dock_layout is not None else load_dock_model()
         d = self.dynamics
         self.contact = DockContact.for_dock(dock_pose, layout, boat.hull, boat.contact,
                                             (1.0 / d.m11, 1.0 / d.m22, 1.0 / d.m33))

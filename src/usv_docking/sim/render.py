@@ -27,7 +27,7 @@ How one frame is made (all per-scene work is done once, in the constructor):
    as cubes. The water is opaque and the camera is above it, so the water
    line needs no test: faces start at z = 0. The dock's mirror image is drawn
    on the water first (blended with the water's grey by Fresnel).
-4. Lens vignetting and sensor noise (a precomputed noise bank, picked per
+4. Lens vignetting, the dark outside the lens's image circle, and sensor noise (a precomputed noise bank, picked per
    frame from the time) finish the frame.
 
 The same polygons give :meth:`Renderer.dock_mask`, the exact pixels of the dock.
@@ -121,8 +121,10 @@ class Renderer:
         cam = self.camera
         th = cam.theta(cam.ray_lut(1).reshape(-1, 3)).reshape(cam.height, cam.width)
         th_max = cam.diagonal_fov() / 2.0
-        v = 1.0 - self.params.vignetting * (th / th_max) ** 4
-        return np.clip(v * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        v = 1.0 - self.params.vignetting * (np.minimum(th, th_max) / th_max) ** 4
+        # The lens's image circle: dark beyond its field of view, with a one-pixel soft edge.
+        edge = np.clip((cam.theta_max - th) * cam.fx + 0.5, 0.0, 1.0)
+        return np.clip(v * edge * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
     def _build_noise(self) -> Optional[np.ndarray]:
         if self.params.noise_std <= 0.0:

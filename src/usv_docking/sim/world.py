@@ -31,106 +31,15 @@ from typing import List, Optional, Tuple
 
 import numpy as np
 
+from usv_docking.dock_model import DockModel, load_dock_model
 from usv_docking.geometry import Pose2D
-from usv_docking.sim.config import DockParams, SceneParams, WorldConfig, load_world_config
+from usv_docking.sim.config import SceneParams, WorldConfig, load_world_config
 
-__all__ = ["DockLayout", "ShoreFeature", "Scene", "DOCK_GRID"]
+__all__ = ["DockLayout", "ShoreFeature", "Scene"]
 
-#: The paper's dock as a 5 x 5 occupancy grid: row i runs along +x of D (row 0
-#: is the open side), column j from +y (j = 0) to -y; '#' = cube, '.' = docking area.
-DOCK_GRID = (
-    "#...#",
-    "#...#",
-    "#...#",
-    "#####",
-    "#####",
-)
-
-
-@dataclasses.dataclass(frozen=True)
-class DockLayout:
-    """Geometry of the dock in its own frame D (see the module docstring)."""
-
-    block_size: float
-    freeboard: float
-
-    @classmethod
-    def from_params(cls, p: DockParams) -> "DockLayout":
-        """From the ``dock`` section of ``sim_world.yaml``."""
-        return cls(p.block_size, p.freeboard)
-
-    def _cells(self) -> List[Tuple[int, int]]:
-        return [(i, j) for i, row in enumerate(DOCK_GRID) for j, c in enumerate(row) if c == "#"]
-
-    def _cell_centre(self, i: int, j: int) -> Tuple[float, float]:
-        s = self.block_size
-        # The docking area (3 cells deep, 3 wide) is centred on D's origin.
-        return (i - 1) * s, (2 - j) * s
-
-    def occupancy(self) -> np.ndarray:
-        """5 x 5 bool grid, [i, j] with i along +x (0 = opening) and j from +y to -y."""
-        return np.array([[c == "#" for c in row] for row in DOCK_GRID])
-
-    def block_centres(self) -> np.ndarray:
-        """Centres (16, 2) [m] of the cubes in D (x, y), at the water line."""
-        return np.array([self._cell_centre(i, j) for i, j in self._cells()])
-
-    def footprint(self) -> Tuple[float, float, float, float]:
-        """(x_min, x_max, y_min, y_max) [m] of the whole dock in D."""
-        c = self.block_centres()
-        h = self.block_size / 2.0
-        return float(c[:, 0].min() - h), float(c[:, 0].max() + h), float(c[:, 1].min() - h), float(c[:, 1].max() + h)
-
-    def docking_area(self) -> Tuple[float, float, float, float]:
-        """(x_min, x_max, y_min, y_max) [m] of the free docking area in D."""
-        s = self.block_size
-        return -1.5 * s, 1.5 * s, -1.5 * s, 1.5 * s
-
-    def contact_rectangles(self) -> List[Tuple[float, float, float, float]]:
-        """The cubes merged into axis-aligned rectangles (x_min, x_max, y_min, y_max) in D.
-
-        Same union as the 16 squares, but without internal edges between
-        neighbouring cubes, on which a hull sliding along a wall would catch.
-        Greedy: extend each free cell along +x, then across columns.
-        """
-        occ = self.occupancy()
-        used = np.zeros_like(occ)
-        rects = []
-        s = self.block_size
-        n_i, n_j = occ.shape
-        for j in range(n_j):
-            for i in range(n_i):
-                if not occ[i, j] or used[i, j]:
-                    continue
-                i1 = i
-                while i1 + 1 < n_i and occ[i1 + 1, j] and not used[i1 + 1, j]:
-                    i1 += 1
-                j1 = j
-                while j1 + 1 < n_j and all(occ[k, j1 + 1] and not used[k, j1 + 1] for k in range(i, i1 + 1)):
-                    j1 += 1
-                used[i:i1 + 1, j:j1 + 1] = True
-                x0, y0 = self._cell_centre(i, j)
-                x1, y1 = self._cell_centre(i1, j1)
-                rects.append((min(x0, x1) - s / 2, max(x0, x1) + s / 2, min(y0, y1) - s / 2, max(y0, y1) + s / 2))
-        return rects
-
-    def exposed_faces(self) -> List[Tuple[int, str]]:
-        """(block index, side) of every cube face not shared with a neighbour.
-
-        Sides: ``"+x"``, ``"-x"``, ``"+y"``, ``"-y"``, ``"top"``. Shared faces can
-        never be seen, so the renderer skips them.
-        """
-        occ = self.occupancy()
-        n_i, n_j = occ.shape
-        faces = []
-        for b, (i, j) in enumerate(self._cells()):
-            # +x of D is +i, +y of D is -j.
-            for side, (di, dj) in (("+x", (1, 0)), ("-x", (-1, 0)), ("+y", (0, -1)), ("-y", (0, 1))):
-                ni, nj = i + di, j + dj
-                if not (0 <= ni < n_i and 0 <= nj < n_j and occ[ni, nj]):
-                    faces.append((b, side))
-            faces.append((b, "top"))
-        return faces
+#: The dock's geometry is :class:`usv_docking.dock_model.DockModel` (``config/dock.yaml``);
+#: the simulator's name for it.
+DockLayout = DockModel
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,12 +82,13 @@ class Scene:
 
     @classmethod
     def random(cls, seed: int, config: Optional[WorldConfig] = None,
-               dock_pose: Optional[Pose2D] = None) -> "Scene":
+               dock_pose: Optional[Pose2D] = None, dock: Optional[DockModel] = None) -> "Scene":
         """Draw a scene from ``config`` (default: the shipped sim_world.yaml) with ``seed``.
 
         The dock lands at a uniformly random bearing and a distance within
         ``dock.distance`` of the world origin, with a yaw within ``dock.yaw``;
-        pass ``dock_pose`` to fix it instead (the look is still random).
+        pass ``dock_pose`` to fix it instead (the look is still random). ``dock``: the
+        dock model (default: the shipped ``config/dock.yaml``).
         """
         cfg = config if config is not None else load_world_config()
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5CE7E]))
@@ -196,7 +106,7 @@ class Scene:
         return cls(
             seed=int(seed),
             dock_pose=dock_pose,
-            dock=DockLayout.from_params(d),
+            dock=dock if dock is not None else load_dock_model(),
             water_gray=u(*s.water_gray),
             dock_gray=u(*s.dock_gray),
             sky_horizon_gray=horizon,

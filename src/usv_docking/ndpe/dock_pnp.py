@@ -1,0 +1,168 @@
+"""The dock's pose from its keypoints in a fisheye image: RANSAC PnP, then a robust fisheye refinement.
+
+Given pixel positions of the dock model's keypoints (each with a weight, the
+network's peak score), the camera's own calibration (``camera_info``:
+Kannala-Brandt, :class:`~usv_docking.fisheye.FisheyeCamera`) and the mount
+``B_T_O``, :func:`solve_dock_pose` finds ``B_T_D``:
+
+1. **Initial pose.** The keypoints within 80 deg of the axis are undistorted
+   to the normalised plane (``cv2.fisheye.undistortPoints``) and
+   ``cv2.solvePnPRansac`` (EPnP hypotheses, a 3 px threshold scaled to the
+   normalised plane) finds the pose and the inliers.
+2. **Refinement** over all six degrees of freedom of the dock in ``base_link``
+   (x, y, z, roll, pitch, yaw) by Gauss-Newton on the reprojection error in
+   pixels through the exact fisheye model, with Huber weights (1.5 px) and weak
+   priors that the dock floats level at the water line (z 5 cm, roll and pitch
+   4 deg: the boat's wave motion), which keep the problem well posed when few
+   keypoints are seen.
+3. **Covariance** of (x, y, yaw): ``s^2 (J^T W J + P)^-1`` with ``s`` the
+   weighted RMS residual (at least ``min_pixel_sigma``), times a scale
+   calibrated on the development set so the 2-sigma coverage is what it says.
+
+The result says how many inliers and what residual it rests on, so the caller
+can refuse a weak one. numpy and cv2 only.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Optional
+
+import cv2
+import numpy as np
+
+from usv_docking.fisheye import FisheyeCamera
+from usv_docking.geometry import Transform3D, quaternion_from_rpy
+
+__all__ = ["PnpResult", "solve_dock_pose", "MIN_KEYPOINTS"]
+
+#: Fewer keypoints than this: no pose (the dock is not seen well enough).
+MIN_KEYPOINTS = 5
+_HUBER_PX = 1.5
+_PRIOR_SIGMA = np.array([np.inf, np.inf, 0.05, math.radians(4.0), math.radians(4.0), np.inf])
+
+
+class PnpResult(NamedTuple):
+    """``pose`` (x, y, yaw) of the dock in base_link; ``cov`` (3, 3); ``inliers`` (K,) bool; ``rms_px``."""
+
+    pose: np.ndarray
+    cov: np.ndarray
+    inliers: np.ndarray
+    rms_px: float
+    full: np.ndarray  # (6,) x, y, z, roll, pitch, yaw
+
+
+def _transform(p: np.ndarray) -> Transform3D:
+    return Transform3D.from_quaternion((p[0], p[1], p[2]), quaternion_from_rpy(p[3], p[4], p[5]))
+
+
+def _rpy(R: np.ndarray):
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
+    roll = math.atan2(R[2, 1], R[2, 2])
+    return roll, pitch, yaw
+
+
+def _jacobian(camera, opt_T_base, p, pts_d, px, eps):
+    """Residuals (2N,) at ``p`` and their forward-difference Jacobian (2N, 6), in one projection call."""
+    n = len(pts_d)
+    ps = np.tile(p, (7, 1))
+    ps[1:] += np.diag(eps)
+    cam_pts = np.empty((7, n, 3))
+    for k in range(7):
+        T = opt_T_base.compose(_transform(ps[k]))
+        cam_pts[k] = pts_d @ T.R.T + T.t
+    uv = camera.project(cam_pts.reshape(-1, 3)).reshape(7, n, 2) - px
+    r0 = uv[0].ravel()
+    J = ((uv[1:].reshape(6, -1) - r0) / eps[:, None]).T
+    return r0, J
+
+
+def solve_dock_pose(camera: FisheyeCamera, base_T_optical: Transform3D, points_dock: np.ndarray,
+                    pixels: np.ndarray, weights: np.ndarray, min_pixel_sigma: float = 0.7,
+                    cov_scale: float = 1.0, iterations: int = 8) -> Optional[PnpResult]:
+    """``B_T_D`` from keypoints; None when fewer than :data:`MIN_KEYPOINTS` are usable or PnP fails.
+
+    :param camera: the full-resolution camera (its own calibration).
+    :param base_T_optical: the camera's optical frame in base_link.
+    :param points_dock: (K, 3) keypoints in D [m].
+    :param pixels: (K, 2) detected positions [px] (any value where ``weights`` is 0).
+    :param weights: (K,) >= 0; 0 = not detected.
+    """
+    w = np.asarray(weights, dtype=float)
+    px = np.asarray(pixels, dtype=float)
+    pts = np.asarray(points_dock, dtype=float)
+    use = (w > 0) & np.all(np.isfinite(px), axis=1)
+    if use.sum() < MIN_KEYPOINTS:
+        return None
+    rays = camera.unproject(px[use])
+    front = rays[:, 2] > math.cos(math.radians(80.0))
+    idx = np.nonzero(use)[0][front]
+    if len(idx) < MIN_KEYPOINTS:
+        return None
+    norm = rays[front][:, :2] / rays[front][:, 2:3]
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(pts[idx].astype(np.float64), norm.astype(np.float64), np.eye(3), None,
+                                             iterationsCount=60, reprojectionError=3.0 / camera.fx,
+                                             confidence=0.99, flags=cv2.SOLVEPNP_EPNP)
+    if not ok or inl is None or len(inl) < 4:
+        # A nearly degenerate view (the dock edge-on far away): the global SQPnP on every point.
+        ok, rvec, tvec = cv2.solvePnP(pts[idx].astype(np.float64), norm.astype(np.float64), np.eye(3), None,
+                                      flags=cv2.SOLVEPNP_SQPNP)
+        if not ok:
+            return None
+    R_od, _ = cv2.Rodrigues(rvec)
+    opt_T_dock = Transform3D(R_od, tvec.ravel())
+    base_T_dock = base_T_optical.compose(opt_T_dock)
+    r, pch, y = _rpy(base_T_dock.R)
+    p = np.array([base_T_dock.t[0], base_T_dock.t[1], base_T_dock.t[2], r, pch, y])
+    if not np.all(np.isfinite(p)) or np.hypot(p[0], p[1]) > 100.0:
+        return None
+    opt_T_base = base_T_optical.inverse()
+    sel = use.copy()
+    sw = w[sel]
+    prior_w = np.where(np.isfinite(_PRIOR_SIGMA), 1.0 / np.square(np.where(np.isfinite(_PRIOR_SIGMA),
+                                                                            _PRIOR_SIGMA, 1.0)), 0.0)
+    eps = np.array([1e-4, 1e-4, 1e-4, 1e-5, 1e-5, 1e-5])
+    P, X = pts[sel], px[sel]
+    hub = np.ones(2 * len(P))
+    r0, J = _jacobian(camera, opt_T_base, p, P, X, eps)
+    for _ in range(iterations):
+        if not (np.all(np.isfinite(r0)) and np.all(np.isfinite(J))):
+            return None
+        a = np.abs(r0)
+        hub = np.where(a <= _HUBER_PX, 1.0, _HUBER_PX / np.maximum(a, 1e-12))
+        W = hub * np.repeat(sw, 2)
+        H = J.T @ (J * W[:, None]) + np.diag(prior_w)
+        g = J.T @ (W * r0) + prior_w * (p - np.array([0, 0, 0, 0, 0, p[5]]))
+        try:
+            step = np.linalg.solve(H, g)
+        except np.linalg.LinAlgError:
+            return None
+        p = p - step
+        r0, J = _jacobian(camera, opt_T_base, p, P, X, eps)
+        if np.max(np.abs(step[:3])) < 1e-4 and np.max(np.abs(step[3:])) < 1e-5:
+            break
+    if not np.all(np.isfinite(r0)):
+        return None
+    res = r0.reshape(-1, 2)
+    err = np.hypot(res[:, 0], res[:, 1])
+    inliers = np.zeros(len(w), bool)
+    inliers[np.nonzero(sel)[0]] = err < 4.0 * _HUBER_PX
+    if inliers.sum() < MIN_KEYPOINTS - 1:
+        return None
+    W = hub * np.repeat(sw, 2)
+    dof = max(1, len(r0) - 6)
+    rms = float(math.sqrt(np.sum(W * r0 ** 2) / max(np.sum(W), 1e-9) * len(r0) / dof))
+    s2 = max(rms, min_pixel_sigma) ** 2
+    H = J.T @ (J * W[:, None]) + np.diag(prior_w) * s2
+    try:
+        C = np.linalg.inv(H) * s2 * float(cov_scale)
+    except np.linalg.LinAlgError:
+        return None
+    keep = [0, 1, 5]
+    cov = C[np.ix_(keep, keep)]
+    cov = 0.5 * (cov + cov.T)
+    yaw = math.atan2(math.sin(p[5]), math.cos(p[5]))
+    if not (np.all(np.isfinite(cov)) and np.all(np.isfinite(p))):
+        return None
+    return PnpResult(np.array([p[0], p[1], yaw]), cov, inliers, float(math.sqrt(np.mean(err ** 2))), p)

@@ -1,0 +1,373 @@
+"""Rollout of the keypoint estimator: fisheye frame -> dock keypoints -> fisheye PnP -> pose and covariance.
+
+What runs on the boat (no rospy, nothing from the simulator)::
+
+    from usv_docking.ndpe.keypoint_estimator import KeypointEstimator
+    est = KeypointEstimator.load("models/ndpe.pt")      # NdpeError for a bad file
+    est.set_camera_info(msg)                            # the T265's own calibration (NdpeError if it disagrees)
+    e = est.predict(image_mono8, encoding="mono8")      # PreprocessError for a bad frame
+    if e is None: ...                                   # the dock is not seen: no estimate
+    x, y, yaw, cov, info = e
+
+1. The 848 x 800 frame is resized to ``input.scale`` (0.5: 424 x 400, ``cv2.INTER_AREA``).
+2. :class:`~usv_docking.ndpe.keypoint_model.KeypointNet` gives a heatmap and an
+   offset per keypoint of the dock model; each keypoint's peak above
+   ``pnp.score_threshold`` is a detection, weighted by its score.
+3. :func:`~usv_docking.ndpe.dock_pnp.solve_dock_pose` fits ``B_T_D`` through the
+   camera's own Kannala-Brandt model and the mount, with a covariance from
+   the residuals times ``pnp.cov_scale`` (calibrated on development frames).
+4. No estimate (``None``) when fewer than ``pnp.min_keypoints`` keypoints are
+   found, PnP fails, or the fit's RMS residual exceeds ``pnp.max_rms_px``: a
+   frame without the dock gives nothing rather than a guess.
+
+Checkpoint (``format: usv_docking.ndpe_keypoints/1``), plain types and tensors
+(``torch.load(weights_only=True)``)::
+
+    model_id        "ndpe-kp-<sha256 of the weights, 12 hex>"
+    weights_sha256  the full hash; checked against the weights at load
+    arch            {"name": "keypoint_net", "num_keypoints": K, "width": w}
+    model_state     state_dict
+    dock            the dock model (block_size, freeboard, grid, frame)
+    camera          the calibration it was trained around (width, height, fx, fy, cx, cy, distortion, fov_deg)
+    mount           base_T_optical: {"R": 3x3, "t": 3}
+    input           {"scale": 0.5, "mean": 0.45, "std": 0.25}
+    pnp             {"score_threshold", "min_keypoints", "max_rms_px", "min_pixel_sigma", "cov_scale"}
+    train, metrics  how it was trained; development-set figures
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import math
+import time
+import warnings
+from typing import Any, Dict, Mapping, Optional
+
+import cv2
+import numpy as np
+import torch
+
+from usv_docking.dock_model import DockModel, DockModelError
+from usv_docking.fisheye import CameraMount, FisheyeCamera, T265_CALIBRATION
+from usv_docking.geometry import Transform3D
+from usv_docking.ndpe.checkpoint import read_checkpoint_file
+from usv_docking.ndpe.dock_pnp import MIN_KEYPOINTS, solve_dock_pose
+from usv_docking.ndpe.infer import Estimate
+from usv_docking.ndpe.keypoint_model import KeypointNet, decode
+from usv_docking.ndpe.preprocess import NdpeError, PreprocessError
+
+__all__ = ["FORMAT", "KeypointEstimator", "build_checkpoint", "calibrate", "weights_sha256", "DEFAULT_MOUNT"]
+
+FORMAT = "usv_docking.ndpe_keypoints/1"
+#: The bow mount of sim_boat.yaml / frames.yaml: 0.45 m ahead of base_link, 0.25 m up, level.
+DEFAULT_MOUNT = CameraMount(0.45, 0.0, 0.25)
+_PNP_DEFAULTS = {"score_threshold": 0.3, "min_keypoints": MIN_KEYPOINTS, "max_rms_px": 4.0,
+                 "min_pixel_sigma": 0.7, "cov_scale": 1.0}
+#: How far camera_info may stray from the calibration the model was trained around.
+_CAMERA_TOLERANCE = {"f": 0.15, "c": 40.0}
+
+
+def weights_sha256(state: Mapping[str, torch.Tensor]) -> str:
+    """sha256 over the state_dict's names, dtypes, shapes and bytes, in name order."""
+    h = hashlib.sha256()
+    for k in sorted(state):
+        t = state[k].detach().cpu().contiguous()
+        h.update(k.encode())
+        h.update(str(t.dtype).encode())
+        h.update(str(tuple(t.shape)).encode())
+        h.update(t.numpy().tobytes() if t.dtype != torch.bfloat16 else t.float().numpy().tobytes())
+    return h.hexdigest()
+
+
+def _camera_dict(cam: FisheyeCamera) -> Dict[str, Any]:
+    return {"width": cam.width, "height": cam.height, "fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,
+            "distortion": list(cam.distortion), "fov_deg": math.degrees(2 * cam.theta_max)}
+
+
+def _camera_from_dict(d: Mapping[str, Any]) -> FisheyeCamera:
+    return FisheyeCamera(int(d["width"]), int(d["height"]), float(d["fx"]), float(d["fy"]), float(d["cx"]),
+                         float(d["cy"]), [float(v) for v in d["distortion"]], fov=math.radians(float(d["fov_deg"])))
+
+
+def build_checkpoint(net: KeypointNet, dock: DockModel, camera: Optional[FisheyeCamera] = None,
+                     mount: CameraMount = DEFAULT_MOUNT, scale: float = 0.5,
+                     train_info: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
+    """An estimator checkpoint for a trained network (PnP settings at their defaults until :func:`calibrate`)."""
+    state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
+    sha = weights_sha256(state)
+    cam = camera if camera is not None else FisheyeCamera.t265()
+    R = mount.base_T_optical.R
+    return {
+        "format": FORMAT,
+        "model_id": "ndpe-kp-%s" % sha[:12],
+        "weights_sha256": sha,
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "torch_version": str(torch.__version__),
+        "arch": {"name": "keypoint_net", "num_keypoints": int(net.num_keypoints), "width": int(net.width)},
+        "model_state": state,
+        "dock": {"block_size": dock.block_size, "freeboard": dock.freeboard, "grid": list(dock.grid),
+                 "frame": dock.frame},
+        "camera": _camera_dict(cam),
+        "mount": {"R": [list(map(float, r)) for r in R], "t": [float(v) for v in mount.base_T_optical.t]},
+        "input": {"scale": float(scale), "mean": 0.45, "std": 0.25},
+        "pnp": dict(_PNP_DEFAULTS),
+        "train": dict(train_info or {}),
+        "metrics": {},
+    }
+
+
+def _num(d: Mapping[str, Any], key: str, lo: float, hi: float, path: str, what: str) -> float:
+    v = d.get(key) if isinstance(d, Mapping) else None
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)) or not lo <= v <= hi:
+        raise NdpeError("keypoint checkpoint %s: %s.%s must be a number in [%g, %g], got %r"
+                        % (path, what, key, lo, hi, v))
+    return float(v)
+
+
+def validate(ckpt: Any, path: str) -> Dict[str, Any]:
+    """Every field checked with bounds before anything is built; NdpeError naming the file otherwise."""
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise NdpeError("keypoint checkpoint %s: format %r, this software reads %r"
+                        % (path, ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__, FORMAT))
+    for k in ("model_id", "weights_sha256", "arch", "model_state", "dock", "camera", "mount", "input", "pnp"):
+        if k not in ckpt:
+            raise NdpeError("keypoint checkpoint %s: missing %r" % (path, k))
+    arch = ckpt["arch"]
+    if not isinstance(arch, Mapping) or arch.get("name") != "keypoint_net":
+        raise NdpeError("keypoint checkpoint %s: unknown architecture %r" % (path, arch))
+    _num(arch, "num_keypoints", 1, 256, path, "arch")
+    _num(arch, "width", 4, 256, path, "arch")
+    _num(ckpt["input"], "scale", 0.05, 1.0, path, "input")
+    _num(ckpt["input"], "mean", 0.0, 1.0, path, "input")
+    _num(ckpt["input"], "std", 1e-3, 1.0, path, "input")
+    for k, (lo, hi) in {"score_threshold": (0.0, 1.0), "min_keypoints": (4, 256), "max_rms_px": (0.1, 100.0),
+                        "min_pixel_sigma": (0.01, 100.0), "cov_scale": (1e-4, 1e4)}.items():
+        _num(ckpt["pnp"], k, lo, hi, path, "pnp")
+    if not isinstance(ckpt["model_state"], Mapping) or not all(
+            isinstance(v, torch.Tensor) for v in ckpt["model_state"].values()):
+        raise NdpeError("keypoint checkpoint %s: model_state is not a dict of tensors" % path)
+    for v in ckpt["model_state"].values():
+        if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            raise NdpeError("keypoint checkpoint %s: the weights hold NaN or infinite values" % path)
+    if weights_sha256(ckpt["model_state"]) != ckpt["weights_sha256"] or \
+            not str(ckpt["model_id"]).endswith(str(ckpt["weights_sha256"])[:12]):
+        raise NdpeError("keypoint checkpoint %s: the weights do not match their recorded hash (damaged file?)" % path)
+    try:
+        d = ckpt["dock"]
+        DockModel(float(d["block_size"]), float(d["freeboard"]), tuple(d["grid"]), str(d.get("frame", "dock")))
+        _camera_from_dict(ckpt["camera"])
+        R = np.asarray(ckpt["mount"]["R"], dtype=float)
+        t = np.asarray(ckpt["mount"]["t"], dtype=float)
+        if R.shape != (3, 3) or t.shape != (3,) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) \
+                or not np.all(np.abs(t) < 10.0):
+            raise ValueError("mount must be a rotation and a translation within 10 m")
+    except (KeyError, TypeError, ValueError, DockModelError) as e:
+        raise NdpeError("keypoint checkpoint %s: %s" % (path, e)) from e
+    return ckpt
+
+
+class KeypointEstimator:
+    """A loaded keypoint estimator ready for rollout; build with :meth:`load` or :meth:`from_checkpoint`.
+
+    Interface shared with :class:`usv_docking.ndpe.infer.Estimator` where the node
+    needs it (``model_id``, ``arch``, ``precision``, ``head_precision``, ``predict``).
+    Not thread-safe: call :meth:`predict` from one worker thread.
+    """
+
+    method = "keypoints"
+
+    def __init__(self, ckpt: Dict[str, Any], jit: bool = True, device: str = "cpu"):
+        if device not in ("cpu", "auto"):
+            raise NdpeError("the keypoint estimator runs on cpu, not %r" % device)
+        a = ckpt["arch"]
+        self.checkpoint = {k: v for k, v in ckpt.items() if k != "model_state"}
+        d = ckpt["dock"]
+        self.dock = DockModel(float(d["block_size"]), float(d["freeboard"]), tuple(d["grid"]), str(d["frame"]))
+        self.points = self.dock.keypoints()
+        self.trained_camera = _camera_from_dict(ckpt["camera"])
+        self.camera = self.trained_camera
+        self.base_T_optical = Transform3D(np.asarray(ckpt["mount"]["R"], float), np.asarray(ckpt["mount"]["t"], float))
+        self.scale = float(ckpt["input"]["scale"])
+        self.mean, self.std = float(ckpt["input"]["mean"]), float(ckpt["input"]["std"])
+        self.pnp = {k: float(v) for k, v in ckpt["pnp"].items()}
+        self.model_id = str(ckpt["model_id"])
+        self.precision = "fp32"
+        self.head_precision = "fp32"
+        self.mc_samples = 0
+        net = KeypointNet(int(a["num_keypoints"]), int(a["width"]))
+        if len(self.points) != net.num_keypoints:
+            raise NdpeError("keypoint checkpoint: %d heatmaps for a dock model with %d keypoints"
+                            % (net.num_keypoints, len(self.points)))
+        try:
+            net.load_state_dict(ckpt["model_state"])
+        except RuntimeError as e:
+            raise NdpeError("keypoint checkpoint: weights do not fit the architecture: %s"
+                            % str(e).splitlines()[0]) from e
+        self.net = net.eval().to(memory_format=torch.channels_last)
+        self._h = int(round(self.camera.height * self.scale))
+        self._w = int(round(self.camera.width * self.scale))
+        self._fwd = self.net
+        self.jit = False
+        if jit:
+            x = torch.zeros((1, 1, self._h, self._w)).contiguous(memory_format=torch.channels_last)
+            try:
+                with torch.no_grad(), warnings.catch_warnings():
+                    warnings.simplefilter("ignore", DeprecationWarning)
+                    self._fwd = torch.jit.freeze(torch.jit.trace(self.net, x))
+                self.jit = True
+            except (RuntimeError, torch.jit.Error):  # keep working, just slower
+                self._fwd = self.net
+
+    @classmethod
+    def load(cls, path: str, device: str = "cpu", jit: bool = True, num_threads: Optional[int] = None,
+             warmup: int = 2) -> "KeypointEstimator":
+        """Read, validate (bounds, weights hash, finite weights) and prepare a checkpoint."""
+        if num_threads is not None:
+            torch.set_num_threads(int(num_threads))
+        ckpt = validate(read_checkpoint_file(path), path)
+        est = cls(ckpt, jit=jit, device=device)
+        est.checkpoint["path"] = path
+        est.warmup(warmup)
+        return est
+
+    @property
+    def arch(self) -> str:
+        return "keypoint_net(w%d)" % int(self.checkpoint["arch"]["width"])
+
+    @property
+    def metrics(self) -> Dict[str, Any]:
+        return dict(self.checkpoint.get("metrics") or {})
+
+    def warmup(self, n: int = 2) -> None:
+        img = np.full((self.camera.height, self.camera.width), 100, np.uint8)
+        img[::7, ::5] = 200  # not flat, so the frame check passes
+        for _ in range(max(0, int(n))):
+            self.predict(img)
+
+    def set_camera(self, camera: FisheyeCamera) -> None:
+        """Use this camera's calibration from now on (NdpeError if it is not the lens the model was trained for)."""
+        t = self.trained_camera
+        if (camera.width, camera.height) != (t.width, t.height):
+            raise NdpeError("camera_info is %dx%d, the model was trained on %dx%d frames"
+                            % (camera.width, camera.height, t.width, t.height))
+        if abs(camera.fx / t.fx - 1) > _CAMERA_TOLERANCE["f"] or abs(camera.fy / t.fy - 1) > _CAMERA_TOLERANCE["f"] \
+                or abs(camera.cx - t.cx) > _CAMERA_TOLERANCE["c"] or abs(camera.cy - t.cy) > _CAMERA_TOLERANCE["c"]:
+            raise NdpeError("camera_info (fx %.1f fy %.1f cx %.1f cy %.1f) disagrees with the calibration the model "
+                            "was trained around (fx %.1f fy %.1f cx %.1f cy %.1f): retrain for this lens"
+                            % (camera.fx, camera.fy, camera.cx, camera.cy, t.fx, t.fy, t.cx, t.cy))
+        self.camera = camera
+
+    def set_camera_info(self, msg: Any) -> None:
+        """:meth:`set_camera` from a sensor_msgs/CameraInfo (the lens's FOV is the trained one's)."""
+        try:
+            cam = FisheyeCamera.from_camera_info(msg, fov=2 * self.trained_camera.theta_max)
+        except ValueError as e:
+            raise NdpeError("unusable camera_info: %s" % e) from e
+        self.set_camera(cam)
+
+    def _prepare(self, image: np.ndarray, encoding: Optional[str]) -> np.ndarray:
+        a = np.asarray(image)
+        if encoding not in (None, "mono8", "8UC1"):
+            raise PreprocessError("unsupported image encoding %r (the estimator wants mono8)" % encoding)
+        if a.dtype != np.uint8 or a.ndim != 2:
+            raise PreprocessError("need an (H, W) uint8 mono8 image, got %s %s" % (a.dtype, a.shape))
+        if a.shape != (self.camera.height, self.camera.width):
+            raise PreprocessError("image is %dx%d, the camera is %dx%d" % (a.shape[1], a.shape[0],
+                                                                          self.camera.width, self.camera.height))
+        sub = a[::8, ::8]
+        m, s = float(sub.mean()), float(sub.std())
+        if m < 4.0 or m > 250.0 or s < 1.5:
+            raise PreprocessError("black, saturated or flat frame (mean %.0f, std %.1f): no estimate" % (m, s))
+        return cv2.resize(a, (self._w, self._h), interpolation=cv2.INTER_AREA)
+
+    def keypoints(self, small: np.ndarray):
+        """Keypoint pixels (K, 2) in the full frame and scores (K,) for a resized frame."""
+        x = torch.from_numpy(small).float().div_(255.0).sub_(self.mean).div_(self.std)
+        x = x[None, None].contiguous(memory_format=torch.channels_last)
+        with torch.inference_mode():
+            heat, off = self._fwd(x)
+        px, score = decode(heat, off)
+        full = (px[0] + 0.5) / self.scale - 0.5
+        return full, score[0]
+
+    def predict(self, image: np.ndarray, encoding: Optional[str] = None) -> Optional[Estimate]:
+        """The dock in base_link from one frame, or None when the dock is not seen well enough.
+
+        :raises PreprocessError: wrong encoding, dtype or size; a black, saturated or flat frame.
+        """
+        t0 = time.perf_counter()
+        small = self._prepare(image, encoding)
+        t1 = time.perf_counter()
+        px, score = self.keypoints(small)
+        t2 = time.perf_counter()
+        p = self.pnp
+        w = np.where(score >= p["score_threshold"], score, 0.0)
+        res = None
+        if int((w > 0).sum()) >= int(p["min_keypoints"]):
+            res = solve_dock_pose(self.camera, self.base_T_optical, self.points, px, w,
+                                  min_pixel_sigma=p["min_pixel_sigma"], cov_scale=p["cov_scale"])
+        t3 = time.perf_counter()
+        if res is None or res.rms_px > p["max_rms_px"] or int(res.inliers.sum()) < int(p["min_keypoints"]):
+            return None
+        info = {"model_id": self.model_id, "mc_samples": 0,
+                "std": tuple(float(v) for v in np.sqrt(np.maximum(np.diag(res.cov), 0.0))),
+                "preprocess_s": t1 - t0, "model_s": t2 - t1, "pnp_s": t3 - t2,
+                "keypoints": px, "scores": score, "inliers": res.inliers, "rms_px": res.rms_px}
+        return Estimate(float(res.pose[0]), float(res.pose[1]), float(res.pose[2]), res.cov, info)
+
+
+def _frame_camera(lens_row: np.ndarray) -> FisheyeCamera:
+    fx, fy, cx, cy, k1, k2, k3, k4, fov = (float(v) for v in lens_row)
+    return FisheyeCamera(T265_CALIBRATION["width"], T265_CALIBRATION["height"], fx, fy, cx, cy, (k1, k2, k3, k4),
+                         fov=fov)
+
+
+def run_on_frames(est: KeypointEstimator, frames: Mapping[str, np.ndarray], limit: Optional[int] = None,
+                  progress: bool = False):
+    """Estimates for labelled frames (each with its own lens): list of Estimate-or-None, in order.
+
+    The frames are already at the network's input size, so the resize step is skipped.
+    """
+    from tqdm import tqdm  # heavy optional import, only for the progress bar
+
+    n = len(frames["image"]) if limit is None else min(limit, len(frames["image"]))
+    out = []
+    for i in tqdm(range(n), disable=not progress, mininterval=5.0, desc="frames"):
+        est.camera = _frame_camera(frames["lens"][i])
+        px, score = est.keypoints(frames["image"][i])
+        p = est.pnp
+        w = np.where(score >= p["score_threshold"], score, 0.0)
+        res = None
+        if int((w > 0).sum()) >= int(p["min_keypoints"]):
+            res = solve_dock_pose(est.camera, est.base_T_optical, est.points, px, w,
+                                  min_pixel_sigma=p["min_pixel_sigma"], cov_scale=p["cov_scale"])
+        if res is None or res.rms_px > p["max_rms_px"] or int(res.inliers.sum()) < int(p["min_keypoints"]):
+            out.append(None)
+        else:
+            out.append(Estimate(float(res.pose[0]), float(res.pose[1]), float(res.pose[2]), res.cov,
+                                {"scores": score, "rms_px": res.rms_px}))
+    est.camera = est.trained_camera
+    return out
+
+
+def calibrate(ckpt: Dict[str, Any], dev: Mapping[str, np.ndarray], limit: int = 1200) -> Dict[str, Any]:
+    """Set ``pnp.cov_scale`` from development frames: the median of e_i^2 / C_ii over the axes is chi2(1)'s."""
+    est = KeypointEstimator(ckpt, jit=False)
+    est.pnp["cov_scale"] = 1.0
+    outs = run_on_frames(est, dev, limit)
+    ratios = []
+    for i, e in enumerate(outs):
+        if e is None:
+            continue
+        truth = dev["pose"][i]
+        err = np.array([e.x - truth[0], e.y - truth[1], math.atan2(math.sin(e.yaw - truth[2]),
+                                                                   math.cos(e.yaw - truth[2]))])
+        ratios.extend(err ** 2 / np.maximum(np.diag(e.cov), 1e-12))
+    ck = dict(ckpt)
+    ck["pnp"] = dict(ckpt["pnp"])
+    if ratios:
+        ck["pnp"]["cov_scale"] = float(np.clip(np.median(ratios) / 0.4549, 1e-3, 1e3))
+    ck["metrics"] = dict(ckpt.get("metrics") or {}, dev_frames=int(len(outs)),
+                         dev_estimates=int(sum(o is not None for o in outs)))
+    return ck
