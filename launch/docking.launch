@@ -31,6 +31,7 @@
       <rosparam command="load" file="$(find usv_docking)/config/frames.yaml"/>
       <param name="model" value="$(arg model)"/>
       <remap from="image" to="/camera/fisheye1/image_raw"/>
+      <remap from="camera_info" to="/camera/fisheye1/camera_info"/>
     </node>
 
     <node pkg="usv_docking" type="pbvs_node" name="pbvs" output="screen">

@@ -89,6 +89,7 @@
         <param name="world_frame" value="$(arg frame_prefix)camera_odom_frame"/>
         <param name="base_frame" value="$(arg frame_prefix)base_link"/>
         <remap from="image" to="camera/fisheye1/image_raw"/>
+        <remap from="camera_info" to="camera/fisheye1/camera_info"/>
       </node>
       <node pkg="usv_docking" type="pbvs_node" name="pbvs" output="screen">
         <rosparam command="load" file="$(find usv_docking)/config/frames.yaml"/>

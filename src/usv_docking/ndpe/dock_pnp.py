@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from usv_docking.fisheye import FisheyeCamera
-from usv_docking.geometry import Transform3D, quaternion_from_rpy
+from usv_docking.geometry import Transform3D
 
 __all__ = ["PnpResult", "solve_dock_pose", "MIN_KEYPOINTS"]
 
@@ -52,10 +52,6 @@ class PnpResult(NamedTuple):
     full: np.ndarray  # (6,) x, y, z, roll, pitch, yaw
 
 
-def _transform(p: np.ndarray) -> Transform3D:
-    return Transform3D.from_quaternion((p[0], p[1], p[2]), quaternion_from_rpy(p[3], p[4], p[5]))
-
-
 def _rpy(R: np.ndarray):
     yaw = math.atan2(R[1, 0], R[0, 0])
     pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
@@ -63,16 +59,32 @@ def _rpy(R: np.ndarray):
     return roll, pitch, yaw
 
 
+def _rotations(rpy: np.ndarray) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll) for each row (roll, pitch, yaw) of (N, 3): (N, 3, 3)."""
+    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
+    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
+    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
+    R = np.empty((len(rpy), 3, 3))
+    R[:, 0, 0] = cy * cp
+    R[:, 0, 1] = cy * sp * sr - sy * cr
+    R[:, 0, 2] = cy * sp * cr + sy * sr
+    R[:, 1, 0] = sy * cp
+    R[:, 1, 1] = sy * sp * sr + cy * cr
+    R[:, 1, 2] = sy * sp * cr - cy * sr
+    R[:, 2, 0] = -sp
+    R[:, 2, 1] = cp * sr
+    R[:, 2, 2] = cp * cr
+    return R
+
+
 def _jacobian(camera, opt_T_base, p, pts_d, px, eps):
     """Residuals (2N,) at ``p`` and their forward-difference Jacobian (2N, 6), in one projection call."""
-    n = len(pts_d)
     ps = np.tile(p, (7, 1))
     ps[1:] += np.diag(eps)
-    cam_pts = np.empty((7, n, 3))
-    for k in range(7):
-        T = opt_T_base.compose(_transform(ps[k]))
-        cam_pts[k] = pts_d @ T.R.T + T.t
-    uv = camera.project(cam_pts.reshape(-1, 3)).reshape(7, n, 2) - px
+    R = np.einsum("ij,njk->nik", opt_T_base.R, _rotations(ps[:, 3:]))        # O_R_D per hypothesis
+    t = ps[:, :3] @ opt_T_base.R.T + opt_T_base.t                             # O_t_D
+    cam_pts = np.einsum("nik,mk->nmi", R, pts_d) + t[:, None, :]
+    uv = camera.project(cam_pts.reshape(-1, 3)).reshape(7, len(pts_d), 2) - px
     r0 = uv[0].ravel()
     J = ((uv[1:].reshape(6, -1) - r0) / eps[:, None]).T
     return r0, J

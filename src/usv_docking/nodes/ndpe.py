@@ -8,7 +8,11 @@ W_T_D^ = W_T_B(stamp) * dT^ — the paper's rollout, every frame.
 
 Subscribes
     ``image`` (sensor_msgs/Image; remap to ``/camera/fisheye1/image_raw``),
-    queue 1, ``buff_size`` 2**24 (one 848x800 image is ten times rospy's default).
+    queue 1, ``buff_size`` 2**24 (one 848x800 image is ten times rospy's default);
+    ``camera_info`` (sensor_msgs/CameraInfo; remap to ``/camera/fisheye1/camera_info``):
+    a keypoint model uses the camera's own calibration from it. A camera_info
+    that disagrees with the calibration the model was trained around stops the
+    estimates (error on /diagnostics) until a usable one arrives.
 tf2
     ``~world_frame`` → ``~base_frame`` at the image stamp.
 Publishes
@@ -38,12 +42,12 @@ import tf2_ros
 from diagnostic_msgs.msg import DiagnosticStatus
 from diagnostic_updater import Updater
 from geometry_msgs.msg import PoseStamped
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CameraInfo, Image
 
 from usv_docking.dataset.labels import LabelError, image_from_msg
 from usv_docking.geometry import GeometryError, Pose2D, quaternion_from_yaw, transform3d_from_pose_msg
 from usv_docking.msg import DockPoseEstimate
-from usv_docking.ndpe.infer import Estimator
+from usv_docking.ndpe.estimators import load_estimator
 from usv_docking.ndpe.preprocess import NdpeError, PreprocessError
 from usv_docking.nodes.common import TF_ERRORS, ConfigError, param, run_node
 
@@ -64,7 +68,7 @@ class NdpeNode:
         mc = param("mc_samples", -1, int)
         threads = param("threads", 0, int)
         try:
-            self.est = Estimator.load(path, device=param("device", "cpu", str), mc_samples=None if mc < 0 else mc,
+            self.est = load_estimator(path, device=param("device", "cpu", str), mc_samples=None if mc < 0 else mc,
                                       precision=param("precision", "auto", str),
                                       num_threads=threads if threads > 0 else None)
         except NdpeError as e:
@@ -76,6 +80,8 @@ class NdpeNode:
         self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
         self.cond = threading.Condition()
         self.slot = None
+        self.camera_key = None  # the last camera_info's (K, D, size)
+        self.camera_error = None  # why the last camera_info was refused (no estimates meanwhile)
         self.counts = collections.Counter()
         self.latency = collections.deque(maxlen=200)
         self.done = collections.deque(maxlen=200)  # wall times of published estimates
@@ -88,8 +94,25 @@ class NdpeNode:
         self.worker = threading.Thread(target=self.work, name="ndpe_worker", daemon=True)
         self.worker.start()
         rospy.Subscriber("image", Image, self.on_image, queue_size=1, buff_size=2 ** 24)
+        if hasattr(self.est, "set_camera_info"):
+            rospy.Subscriber("camera_info", CameraInfo, self.on_camera_info, queue_size=1)
         rospy.loginfo("ndpe: model %s (%s) on %s, %s (head %s)", self.est.model_id, self.est.arch,
                       param("device", "cpu", str), self.est.precision, self.est.head_precision)
+
+    def on_camera_info(self, msg):
+        key = (tuple(msg.K), tuple(msg.D), msg.width, msg.height, msg.distortion_model)
+        if key == self.camera_key:
+            return
+        with self.cond:  # the worker reads the camera between frames
+            self.camera_key = key
+            try:
+                self.est.set_camera_info(msg)
+                self.camera_error = None
+                rospy.loginfo("ndpe: using the camera's calibration fx %.1f fy %.1f cx %.1f cy %.1f D %s",
+                              msg.K[0], msg.K[4], msg.K[2], msg.K[5], list(msg.D))
+            except NdpeError as e:
+                self.camera_error = str(e)
+                rospy.logerr("ndpe: %s; no estimates until a usable camera_info arrives" % e)
 
     def on_image(self, msg):
         with self.cond:
@@ -105,12 +128,24 @@ class NdpeNode:
                     self.cond.wait(0.5)
                 msg, self.slot = self.slot, None
             if msg is not None:
-                self.process(msg)
+                try:
+                    self.process(msg)
+                except Exception as e:  # noqa: BLE001 - the worker must outlive any bug on one frame: no estimate from it
+                    self.counts["errors"] += 1
+                    rospy.logerr_throttle(5.0, "ndpe: frame failed (%d so far), no estimate: %s: %s"
+                                          % (self.counts["errors"], type(e).__name__, e))
 
     def process(self, msg):
         self.counts["frames"] += 1
+        if self.camera_error is not None:
+            self.counts["camera_refused"] += 1
+            return
         try:
-            x, y, yaw, cov, _info = self.est.predict(image_array(msg), encoding=msg.encoding)
+            e = self.est.predict(image_array(msg), encoding=msg.encoding)
+            if e is None:  # the dock is not seen well enough: no estimate, nothing to warn about
+                self.counts["not_visible"] += 1
+                return
+            x, y, yaw, cov, _info = e
             rel = Pose2D.make(x, y, yaw)
         except (PreprocessError, GeometryError) as e:
             self.counts["bad_frames"] += 1
@@ -160,7 +195,9 @@ class NdpeNode:
             lat = np.asarray(self.latency)
             stat.add("latency p50 [s]", "%.3f" % np.percentile(lat, 50))
             stat.add("latency p99 [s]", "%.3f" % np.percentile(lat, 99))
-        for k in ("frames", "estimates", "dropped", "bad_frames", "no_pose"):
+        if self.camera_error is not None:
+            stat.summary(DiagnosticStatus.ERROR, "camera_info refused: %s" % self.camera_error)
+        for k in ("frames", "estimates", "dropped", "bad_frames", "no_pose", "not_visible", "camera_refused", "errors"):
             stat.add(k, str(c[k]))
         stat.add("model", self.est.model_id)
         stat.add("precision", self.est.precision)

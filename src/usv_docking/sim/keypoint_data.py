@@ -245,3 +245,46 @@ def generate(path: str, seeds: Sequence[int], frames_per_scene: int, scale: floa
     data["scale"] = np.array(float(scale))
     np.savez(path, **data)
     return data
+
+
+#: The named frame sets: (seed split, scenes, frames per scene). ``heldout`` is the fixed
+#: held-out set of ``make bench-ndpe``; nothing is ever trained or tuned on it.
+SETS = {
+    "train": ("train", 240, 60),
+    "dev": ("dev", 24, 40),
+    "heldout": ("heldout", 56, 50),
+}
+
+
+def fingerprint(data: Dict[str, np.ndarray]) -> str:
+    """sha256 (16 hex) over the images, keypoints, visibility, poses, conditions and lenses of a frame set."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for k in ("image", "keypoints", "visible", "pose", "condition", "lens", "scene"):
+        a = np.ascontiguousarray(data[k])
+        h.update(k.encode())
+        h.update(str(a.dtype).encode() + str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:16]
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """``ndpe_keypoint_data NAME OUT.npz``: render a named frame set (train, dev, heldout)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="ndpe_keypoint_data", description=__doc__.splitlines()[0])
+    ap.add_argument("name", choices=sorted(SETS), help="which set (its seeds are fixed; see docs/ndpe.md)")
+    ap.add_argument("out", help="output .npz")
+    ap.add_argument("--scenes", type=int, help="number of scenes (default: the set's)")
+    ap.add_argument("--first-scene", type=int, default=0, help="start at this scene of the set (for chunks)")
+    ap.add_argument("--frames-per-scene", type=int, help="default: the set's")
+    ap.add_argument("--workers", type=int, default=2)
+    a = ap.parse_args(argv)
+    split, n, fps = SETS[a.name]
+    n = a.scenes or n
+    seeds = scene_seeds(split, a.first_scene + n)[a.first_scene:]
+    data = generate(a.out, seeds, a.frames_per_scene or fps, workers=a.workers)
+    print("ndpe_keypoint_data: %s: %d frames from %d scenes (seeds %d-%d), fingerprint %s -> %s"
+          % (a.name, len(data["image"]), len(seeds), seeds[0], seeds[-1], fingerprint(data), a.out))
+    return 0

@@ -1,0 +1,101 @@
+"""The keypoint estimator's checkpoint and rollout: validated, hash-checked, bad frames and lenses refused."""
+
+from __future__ import annotations
+
+import copy
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from usv_docking.dock_model import load_dock_model
+from usv_docking.fisheye import FisheyeCamera
+from usv_docking.ndpe.checkpoint import save_checkpoint
+from usv_docking.ndpe.estimators import load_estimator
+from usv_docking.ndpe.keypoint_estimator import KeypointEstimator, build_checkpoint
+from usv_docking.ndpe.keypoint_model import KeypointNet
+from usv_docking.ndpe.preprocess import NdpeError, PreprocessError
+
+DOCK = load_dock_model()
+
+
+@pytest.fixture(scope="module")
+def ckpt():
+    torch.manual_seed(0)
+    return build_checkpoint(KeypointNet(len(DOCK.keypoints()), 8), DOCK)
+
+
+@pytest.fixture(scope="module")
+def path(ckpt, tmp_path_factory):
+    return save_checkpoint(ckpt, str(tmp_path_factory.mktemp("kp") / "kp.pt"))
+
+
+def _frame(seed=0):
+    return np.random.default_rng(seed).integers(30, 220, (800, 848), dtype=np.uint8)
+
+
+def test_round_trip_through_the_common_loader(path, ckpt):
+    est = load_estimator(path, num_threads=1)
+    assert isinstance(est, KeypointEstimator) and est.model_id == ckpt["model_id"]
+    e = est.predict(_frame(), encoding="mono8")  # an untrained net on noise sees no dock
+    assert e is None
+
+
+@pytest.mark.parametrize("mutate, match", [
+    (lambda c: c["model_state"].__setitem__("heat.bias", c["model_state"]["heat.bias"] + 1e-3), "hash"),
+    (lambda c: c["model_state"]["heat.bias"].fill_(float("nan")), "NaN"),
+    (lambda c: c["arch"].__setitem__("width", -3), "arch.width"),
+    (lambda c: c["arch"].__setitem__("num_keypoints", [1, 2]), "arch.num_keypoints"),
+    (lambda c: c["pnp"].__setitem__("cov_scale", "big"), "pnp.cov_scale"),
+    (lambda c: c["input"].__setitem__("scale", 1e9), "input.scale"),
+    (lambda c: c["mount"].__setitem__("R", [[2, 0, 0], [0, 1, 0], [0, 0, 1]]), "mount"),
+    (lambda c: c["dock"].__setitem__("grid", ["#x#"]), "grid"),
+    (lambda c: c.pop("camera"), "missing"),
+])
+def test_a_damaged_or_crafted_checkpoint_is_one_ndpe_error(ckpt, tmp_path, mutate, match):
+    bad = copy.deepcopy(ckpt)
+    mutate(bad)
+    p = save_checkpoint(bad, str(tmp_path / "bad.pt"))
+    with pytest.raises(NdpeError, match=match):
+        load_estimator(p)
+
+
+def test_random_bytes_are_an_ndpe_error(tmp_path):
+    p = tmp_path / "junk.pt"
+    p.write_bytes(np.random.default_rng(1).integers(0, 256, 5000, dtype=np.uint8).tobytes())
+    with pytest.raises(NdpeError, match="not a readable torch checkpoint"):
+        load_estimator(str(p))
+
+
+@pytest.mark.parametrize("image, encoding, match", [
+    (np.zeros((800, 848), np.uint8), "mono8", "black"),
+    (np.full((800, 848), 255, np.uint8), "mono8", "saturated"),
+    (np.zeros((800, 848, 3), np.uint8), "bgr8", "encoding"),
+    (np.zeros((400, 424), np.uint8), "mono8", "424x400"),
+    (np.zeros((800, 848), np.float32), None, "uint8"),
+])
+def test_bad_frames_give_a_clear_error_not_an_estimate(path, image, encoding, match):
+    est = load_estimator(path)
+    with pytest.raises(PreprocessError, match=match):
+        est.predict(image, encoding=encoding)
+
+
+def _info(cam, model="equidistant"):
+    return SimpleNamespace(width=cam.width, height=cam.height, distortion_model=model, D=list(cam.distortion),
+                           K=[cam.fx, 0, cam.cx, 0, cam.fy, cam.cy, 0, 0, 1])
+
+
+def test_the_cameras_own_calibration_is_used_and_a_foreign_one_refused(path):
+    est = load_estimator(path)
+    unit = FisheyeCamera(848, 800, 280.0, 281.0, 425.0, 401.0, (-0.01, 0.05, -0.05, 0.01), fov=math.radians(163))
+    est.set_camera_info(_info(unit))
+    assert est.camera.fx == 280.0 and est.camera.cy == 401.0
+    with pytest.raises(NdpeError, match="disagrees"):
+        est.set_camera_info(_info(FisheyeCamera.from_fov(848, 800, 173.0, 423.5, 399.5)))
+    with pytest.raises(NdpeError, match="distortion_model"):
+        est.set_camera_info(_info(unit, "plumb_bob"))
+    with pytest.raises(NdpeError, match="640x480"):
+        est.set_camera(FisheyeCamera(640, 480, 285.0, 285.0, 320.0, 240.0))
+    assert est.camera.fx == 280.0  # a refused camera_info changes nothing
