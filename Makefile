@@ -101,10 +101,31 @@ bench-logger: setup links
 bench-docking: setup links
 	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_docking.py $(BENCH_ARGS)
 
+# The estimators side by side on the fixed held-out frame set (made once, 56 scenes never
+# trained on), plus ndpe_node's speed on the rendered feed: bench/results/ndpe.json.
+.PHONY: bench-ndpe bench-ndpe-node ndpe-heldout ndpe-model
+KP := $(BUILD)/kp
+ndpe-heldout: $(BUILD)/ndpe_heldout.npz
+$(BUILD)/ndpe_heldout.npz: | setup
+	source tools/env.sh && python scripts/ndpe_keypoint_data heldout $@
+
+bench-ndpe: setup links $(BUILD)/ndpe_heldout.npz
+	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_ndpe.py $(BENCH_ARGS)
+
 # ndpe_node end to end on the simulator's 30 Hz fisheye, per backbone (+ models/ndpe.pt).
-.PHONY: bench-ndpe
-bench-ndpe: setup links
+bench-ndpe-node: setup links
 	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_ndpe_node.py $(BENCH_ARGS)
+
+# The shipped keypoint model from scratch: 240 training and 24 development scenes rendered
+# (~15 min on 2 cores), then 70 minutes of training, resumable (NDPE_TRAIN_ARGS=--resume).
+ndpe-model: setup
+	@mkdir -p $(KP)
+	source tools/env.sh && for i in 0 1 2 3; do test -f $(KP)/train$$i.npz || python scripts/ndpe_keypoint_data train \
+	  $(KP)/train$$i.npz --scenes 60 --first-scene $$((60 * i)); done
+	source tools/env.sh && { test -f $(KP)/dev.npz || python scripts/ndpe_keypoint_data dev $(KP)/dev.npz; }
+	source tools/env.sh && python scripts/ndpe_train_keypoints $(KP)/train0.npz $(KP)/train1.npz $(KP)/train2.npz \
+	  $(KP)/train3.npz --dev $(KP)/dev.npz --out $(KP)/ndpe_keypoints.pt --minutes 70 $(NDPE_TRAIN_ARGS)
+	@echo "ndpe-model: $(KP)/ndpe_keypoints.pt (loss curve $(KP)/ndpe_keypoints_loss.png)"
 
 lint: $(VENV)/.stamp
 	$(VENV)/bin/ruff check .

@@ -77,10 +77,10 @@ class NdpeTest(unittest.TestCase):
         cls.timeout = float(rospy.get_param("~timeout", 150.0))
         cls.n_estimates = int(rospy.get_param("~estimates", 8))
         model = rospy.get_param("~model")
-        # The checkpoint's own id (torch is imported here only for that).
-        from usv_docking.ndpe.checkpoint import load_checkpoint
+        # The checkpoint's own id, whichever estimator it holds (torch is imported here only for that).
+        from usv_docking.ndpe.checkpoint import read_checkpoint_file
 
-        cls.model_id = str(load_checkpoint(model)["model_id"])
+        cls.model_id = str(read_checkpoint_file(model)["model_id"])
         cls.tf = tf2_ros.Buffer(cache_time=rospy.Duration(300.0))
         cls.tfl = tf2_ros.TransformListener(cls.tf)
         cls.lock = threading.Lock()
