@@ -116,11 +116,13 @@ def plot(results, path):
 
 def _model_info(path):
     """Which checkpoint the ndpe method ran (path and model id), for the record."""
-    from usv_docking.ndpe.checkpoint import load_checkpoint
+    from usv_docking.ndpe.checkpoint import read_checkpoint_file
     from usv_docking.ndpe.preprocess import NdpeError
 
     try:
-        return {"path": os.path.relpath(os.path.abspath(path), ROOT), "model_id": load_checkpoint(path)["model_id"]}
+        ck = read_checkpoint_file(path)
+        return {"path": os.path.relpath(os.path.abspath(path), ROOT), "model_id": ck["model_id"],
+                "format": ck.get("format")}
     except (NdpeError, OSError, KeyError) as e:  # the trials already ran; never lose them over the label
         return {"path": path, "error": str(e)}
 

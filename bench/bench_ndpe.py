@@ -77,6 +77,60 @@ def run_estimator(path: str, frames: Dict[str, np.ndarray], limit: int = 0) -> D
     return {"estimates": outs, "method": method, "model_id": est.model_id, "offline_s_per_frame": per}
 
 
+def error_vs_distance(estimates: List[Any], truth: np.ndarray, visible: np.ndarray) -> Dict[str, Any]:
+    """The paper's error-against-distance figure's data: per-frame errors and least-squares slopes."""
+    from usv_docking.ndpe.scoring import frame_errors
+
+    has = np.array([e is not None for e in estimates]) & visible
+    if has.sum() < 3:
+        return {"n": int(has.sum())}
+    est = np.array([[e[0], e[1], e[2]] for e, h in zip(estimates, has) if h])
+    t = truth[has]
+    err = frame_errors(est, t)
+    d = np.hypot(t[:, 0], t[:, 1])
+    out: Dict[str, Any] = {"n": int(has.sum()), "distance_m": d, "pos_m": err["pos"], "lateral_m": err["lateral"],
+                           "yaw_deg": np.degrees(err["yaw"])}
+    for k in ("pos_m", "lateral_m", "yaw_deg"):
+        slope, icpt = np.polyfit(d, out[k], 1)
+        out[k + "_slope_per_m"] = float(slope)
+        out[k + "_intercept"] = float(icpt)
+    return out
+
+
+def plot_error_vs_distance(curves: Dict[str, Dict[str, Any]], path: str) -> None:
+    import matplotlib  # heavy optional import, only for the figure
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    bins = np.arange(0.0, 12.5, 1.0)
+    for name, c in curves.items():
+        if c.get("n", 0) < 3:
+            continue
+        for ax, key, unit in zip(axes, ("pos_m", "lateral_m", "yaw_deg"), ("m", "m", "deg")):
+            d, v = c["distance_m"], c[key]
+            ax.scatter(d, v, s=2, alpha=0.15)
+            mid, med = [], []
+            for lo in bins[:-1]:
+                m = (d >= lo) & (d < lo + 1.0)
+                if m.sum() >= 5:
+                    mid.append(lo + 0.5)
+                    med.append(np.median(v[m]))
+            ax.plot(mid, med, "-o", ms=3, label="%s: median per metre; LSQ slope %.3f %s/m"
+                    % (name, c[key + "_slope_per_m"], unit))
+            ax.set_yscale("log")
+            ax.set_xlabel("true distance to the dock [m]")
+            ax.set_ylabel({"pos_m": "position error [m]", "lateral_m": "lateral error (dock frame) [m]",
+                           "yaw_deg": "yaw error [deg]"}[key])
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend(fontsize=7)
+    fig.suptitle("Single-frame error against distance, held-out frames")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def node_speed(path: str, runs: int, seconds: float) -> Dict[str, Any]:
     """ndpe_node on the rendered 30 Hz feed (bench_ndpe_node's measurement), medians over runs."""
     import bench_ndpe_node as bn
@@ -131,6 +185,7 @@ def main() -> int:
         "machine": machine_description(),
         "estimators": {},
     }
+    curves: Dict[str, Dict[str, Any]] = {}
     for spec in a.models:
         name, _, path = spec.partition("=")
         path = path if os.path.isabs(path) else os.path.join(_ROOT, path)
@@ -141,6 +196,9 @@ def main() -> int:
         entry.update(s)
         if not a.no_speed:
             entry.update(node_speed(path, a.runs, a.seconds))
+        ed = error_vs_distance(r["estimates"], frames["pose"][:n], visible)
+        curves[name] = ed
+        entry["error_vs_distance"] = {k: v for k, v in ed.items() if not isinstance(v, np.ndarray)}
         out["estimators"][name] = entry
         b = s["bands"]
         print("bench_ndpe: %s: 0-3 m lateral median %.3f m p95 %.3f m, yaw median %.2f deg; 0-5 m pos RMSE %.3f m; "
@@ -150,6 +208,9 @@ def main() -> int:
                  b["5-10"]["pos_rmse_m"] or float("nan"), s["coverage_2sigma"] or float("nan"),
                  s["confident_wrong"], entry.get("hz")), flush=True)
     os.makedirs(os.path.dirname(a.output), exist_ok=True)
+    fig = os.path.splitext(a.output)[0] + "_error_vs_distance.png"
+    plot_error_vs_distance(curves, fig)
+    out["figures"] = {"error_vs_distance": os.path.relpath(fig, _ROOT)}
     with open(a.output, "w") as f:
         json.dump(out, f, indent=1, sort_keys=True)
         f.write("\n")
