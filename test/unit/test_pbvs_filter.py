@@ -456,3 +456,111 @@ def test_consensus_ignores_estimates_off_the_bow_or_close_up():
             assert f.update(t, noisy_estimate(t, rng, boat=boat)).outcome != "reinitialised"
             t += DT
         assert f.reinitialisations == 0
+
+
+# --------------------------------------------------------------------- bad input never poisons the filter
+
+
+def assert_finite_state(s):
+    """Every number a FilterState carries is finite (or absent before initialisation)."""
+    if s.belief is not None:
+        assert all(math.isfinite(v) for v in s.belief)
+    if s.covariance is not None:
+        assert all(math.isfinite(v) for v in s.covariance)
+
+
+def with_cov(c):
+    """COV with the entries of ``c`` ({(row, col): value}) replaced, symmetrically."""
+    m = np.array(COV, dtype=float).reshape(3, 3)
+    for (i, j), v in c.items():
+        m[i, j] = m[j, i] = v
+    return tuple(m.reshape(9))
+
+
+HUGE_COVARIANCES = [
+    with_cov({(0, 1): 1e308}),  # the poisoning one: PSD check saw NaN eigenvalues and passed it
+    with_cov({(0, 2): -1e308, (1, 2): 1e308}),
+    with_cov({(0, 0): 1e308}),
+    with_cov({(0, 0): 101.0 ** 2}),  # sigma beyond 100 m
+    with_cov({(2, 2): (math.pi + 0.1) ** 2}),  # yaw sigma beyond pi
+    with_cov({(0, 1): 1.0}),  # |c_xy| beyond sqrt(c_xx c_yy): not PSD
+]
+
+
+@pytest.mark.parametrize("cov", HUGE_COVARIANCES)
+def test_huge_finite_covariance_is_refused_before_initialisation(cov):
+    f = DockFilter()
+    for i in range(5):
+        r = f.update(i * DT, estimate(i * DT, cov=cov))
+        assert not r.accepted and r.outcome == "bad_covariance"
+    s = f.state(5 * DT)
+    assert not s.initialised and s.rejected_by_reason["bad_covariance"] == 5 and s.pending == 0
+    assert_finite_state(s)
+    # Good estimates still initialise and update it, nothing raises.
+    rng = np.random.RandomState(0)
+    for i in range(5, 20):
+        f.update(i * DT, estimate(i * DT, rng))
+    s = f.state(20 * DT)
+    assert s.initialised and s.state_resets == 0
+    assert_finite_state(s)
+    assert math.hypot(s.belief.x - DOCK.x, s.belief.y - DOCK.y) < 0.1
+
+
+def test_huge_covariances_interleaved_never_move_an_initialised_belief():
+    f, rng, t = initialised_filter()
+    for k in range(60):
+        t += DT
+        if k % 3:
+            r = f.update(t, estimate(t, rng, cov=HUGE_COVARIANCES[k % len(HUGE_COVARIANCES)]))
+            assert r.outcome == "bad_covariance"
+        else:
+            f.update(t, estimate(t, rng))
+        assert_finite_state(f.state(t))
+    s = f.state(t)
+    assert s.rejected_by_reason["bad_covariance"] == 40 and s.accepted >= 3 + 19
+    assert math.hypot(s.belief.x - DOCK.x, s.belief.y - DOCK.y) < 0.05
+
+
+@pytest.mark.parametrize("mutate", [
+    lambda e: e._replace(world=Pose2D(1e308, e.world.y, e.world.yaw)),
+    lambda e: e._replace(world=Pose2D(e.world.x, -2e4, e.world.yaw)),
+    lambda e: e._replace(world=Pose2D(e.world.x, e.world.y, 1e308)),
+    lambda e: e._replace(relative=Pose2D(1e308, 0.0, 0.0)),
+    lambda e: e._replace(relative=Pose2D(1.0, 0.0, -1e300)),
+])
+def test_implausible_pose_values_are_refused(mutate):
+    f = DockFilter()
+    for i in range(4):
+        r = f.update(i * DT, mutate(estimate(i * DT)))
+        assert not r.accepted and r.outcome == "implausible"
+    s = f.state(4 * DT)
+    assert not s.initialised and s.rejected_by_reason["implausible"] == 4
+    g, rng, t = initialised_filter()
+    belief = g.belief
+    assert g.update(t, mutate(estimate(t, rng))).outcome == "implausible"
+    assert g.belief == belief
+
+
+def test_a_state_gone_non_finite_is_reset_and_reported():
+    # A clock jump to 1.7e308 s times a process noise of 10 m^2/s overflows the prediction.
+    cfg = FilterConfig(process_noise_position=10.0)
+    f, rng, t = initialised_filter(cfg)
+    T = 1.7e308
+    r = f.update(T, estimate(T - 0.01, boat=boat_at(t)))
+    assert not r.accepted and r.outcome == "reset"
+    s = f.state(T)
+    assert not s.initialised and s.belief is None and s.covariance is None
+    assert s.state_resets == 1 and s.last_reason.startswith("reset")
+    # It recovers on ordinary estimates (the stamp of the jump does not block them).
+    for i in range(5):
+        f.update(t + i * DT, estimate(t + i * DT, rng))
+    s = f.state(t + 5 * DT)
+    assert s.initialised and s.state_resets == 1
+    assert_finite_state(s)
+    # state() at such a time resets too, rather than returning an infinite covariance.
+    g, _rng, _t = initialised_filter(cfg)
+    s = g.state(T)
+    assert not s.initialised and s.state_resets == 1
+    assert_finite_state(s)
+    g.reset()
+    assert g.state(0.0).state_resets == 1  # a safety counter: reset() keeps it

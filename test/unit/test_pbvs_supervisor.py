@@ -715,3 +715,60 @@ def test_a_stall_further_out_than_the_last_touch_is_not_another_touch():
     for k in range(70):
         s.update(t + 20.0 + 0.1 * k, near, frozen)
     assert s.touches == 2 and s.take_relocation() is not None
+
+
+# --------------------------------------------------------------------- implausible boat poses
+
+
+IMPLAUSIBLE_POSES = [
+    Pose2D(1e308, 0.0, 0.0),
+    Pose2D(1.7e308, 1e308, 0.0),  # composed with the dock, overflowed to inf and raised
+    Pose2D(-1e308, 1.7e308, 1e308),
+    Pose2D(0.0, 2e4, 0.0),
+    Pose2D(float("nan"), 0.0, 0.0),
+    Pose2D(0.0, 0.0, float("inf")),
+]
+
+
+def docked(s, t):
+    """Walk a started supervisor into DOCKED (as test_the_full_sequence does)."""
+    t = to_final(s, t)
+    for _k in range(25):
+        t += 0.1
+        s.update(t, in_dock(-0.1, 0.0, 0.02), fs())
+    assert s.phase == DOCKED
+    return t
+
+
+@pytest.mark.parametrize("pose", IMPLAUSIBLE_POSES)
+@pytest.mark.parametrize("walk", ["search", "search_with_belief", "approach", "final", "docked"])
+def test_an_implausible_boat_pose_is_refused_with_no_goal(pose, walk):
+    s = started()
+    t = 0.0
+    belief = None if walk == "search" else DOCK
+    if walk == "approach":
+        s.update(t, in_dock(-8.0, 2.0, 0.0), fs())
+    elif walk == "final":
+        t = to_final(s)
+    elif walk == "docked":
+        t = docked(s, t)
+    phase = s.phase
+    for _k in range(3):
+        t += 0.1
+        out = s.update(t, pose, fs(belief=belief))
+        assert out.phase == phase and out.goal is None and out.dock_T_base is None
+        assert math.isnan(out.distance_error) and math.isnan(out.heading_error)
+        assert "implausible" in out.reason
+    assert s.refused_poses == 3
+    # A good pose again: the supervisor goes on from where it was.
+    t += 0.1
+    out = s.update(t, in_dock(-8.0, 2.0, 0.0) if walk != "docked" else in_dock(-0.1, 0.0, 0.02), fs(belief=belief))
+    assert out.goal is not None and s.refused_poses == 3
+
+
+def test_an_implausible_belief_is_no_belief():
+    s = started()
+    s.update(0.0, in_dock(-8.0, 2.0, 0.0), fs())
+    assert s.phase == APPROACH
+    out = s.update(0.1, in_dock(-8.0, 2.0, 0.0), fs(belief=Pose2D(1e308, 0.0, 0.0)))
+    assert out.phase == ABORTED and out.goal is None  # as with a lost belief, not a raise

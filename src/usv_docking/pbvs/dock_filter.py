@@ -10,12 +10,20 @@ drifts slowly; a random-walk process noise lets the belief follow.
 Per estimate, in this order (the first failing check names the rejection):
 
 1. ``not_finite``: NaN/inf anywhere (stamp, poses, covariance).
+   ``implausible``: a pose coordinate beyond :data:`MAX_POSE_COORDINATE` or a
+   yaw beyond :data:`MAX_POSE_YAW` (finite, but no dock or boat is there; a
+   value near 1e308 would overflow the averaging below).
 2. ``out_of_order``: stamp not newer than the last one processed.
    ``future``: stamped more than ``future_tolerance`` ahead of ``t``.
    ``too_old``: older than ``max_estimate_age`` at ``t``.
-3. ``bad_covariance``: not symmetric or not positive semi-definite. An
-   all-zero covariance means "unknown" (message definition) and is replaced
-   by ``default_sigma_*``, never read as certainty.
+3. ``bad_covariance``: beyond physical bounds (a sigma above
+   :data:`MAX_COVARIANCE_SIGMA_POSITION` or :data:`MAX_COVARIANCE_SIGMA_YAW`,
+   or an off-diagonal term no positive semi-definite matrix within those
+   sigmas can have), not symmetric, or not positive semi-definite. The bounds
+   are checked by comparisons alone, before any arithmetic on the matrix, so
+   a huge finite entry cannot overflow into NaN and slip past the PSD test.
+   An all-zero covariance means "unknown" (message definition) and is
+   replaced by ``default_sigma_*``, never read as certainty.
 4. ``out_of_range``: the dock further than ``max_range`` from the boat.
 5. ``uncertain``: the estimate's own uncertainty is too large (per-axis
    sigmas or the position trace).
@@ -75,6 +83,13 @@ initialised (set ``init_count: 1`` for the paper's literal single frame) and
 later estimates are only counted as ``ignored``; a frozen belief is never
 stale.
 
+Never non-finite: after every update (and before every :meth:`DockFilter.state`)
+the belief and its covariance, predicted to now, are checked. Should they be
+NaN/inf anyway (a clock jump of 1e308 s times the process noise; numerical
+failure), the belief is forgotten (uninitialised, buffers cleared, counters
+kept, the stamp order forgotten), ``state_resets`` counts it and
+``last_reason`` says why; the update returns the outcome ``reset``.
+
 No rospy: estimates are :class:`DockEstimate` (see
 :func:`estimate_from_msg` for the ROS message), times are float seconds.
 """
@@ -89,10 +104,14 @@ from typing import Any, Deque, Dict, List, Mapping, NamedTuple, Optional, Sequen
 
 import numpy as np
 
-from usv_docking.geometry import Pose2D, wrap_angle
+from usv_docking.geometry import GeometryError, Pose2D, wrap_angle
 
 __all__ = [
     "PbvsConfigError",
+    "MAX_POSE_COORDINATE",
+    "MAX_POSE_YAW",
+    "MAX_COVARIANCE_SIGMA_POSITION",
+    "MAX_COVARIANCE_SIGMA_YAW",
     "MODES",
     "REJECT_REASONS",
     "FilterConfig",
@@ -118,6 +137,7 @@ MODES = ("every_frame", "first_estimate")
 #: Every rejection reason, in the order the checks run. Counters exist for all of them.
 REJECT_REASONS = (
     "not_finite",
+    "implausible",
     "out_of_order",
     "future",
     "too_old",
@@ -129,6 +149,14 @@ REJECT_REASONS = (
     "init_outlier",
     "init_expired",
 )
+
+#: Physical bounds on an estimate, checked before any arithmetic on it: |x|, |y| of the
+#: relative and world poses [m], |yaw| [rad] (a few unwrapped turns are fine, 1e308 is not),
+#: and the sigmas its covariance may claim [m], [rad].
+MAX_POSE_COORDINATE = 1e4
+MAX_POSE_YAW = 100.0
+MAX_COVARIANCE_SIGMA_POSITION = 100.0
+MAX_COVARIANCE_SIGMA_YAW = math.pi
 
 #: Rejections that say "this estimate disagrees with the belief" (recovery candidates).
 _BELIEF_REJECTS = ("jump", "chi2")
@@ -330,7 +358,8 @@ class FilterUpdate(NamedTuple):
     """What :meth:`DockFilter.update` did with one estimate.
 
     ``outcome``: ``accepted``, ``initialised``, ``reinitialised``, ``pending``
-    (buffered for initialisation), ``ignored`` (first_estimate mode, frozen) or
+    (buffered for initialisation), ``ignored`` (first_estimate mode, frozen),
+    ``reset`` (the state became non-finite and the belief was forgotten) or
     one of :data:`REJECT_REASONS`. ``mahalanobis2``: the chi-square statistic
     against the belief, NaN when not computed.
     """
@@ -362,6 +391,8 @@ class FilterState(NamedTuple):
     pending: int  #: estimates buffered for initialisation
     reinitialisations: int
     last_reason: str
+    #: times the belief was forgotten because the filter's own state became non-finite (since construction)
+    state_resets: int = 0
 
 
 class _Meas(NamedTuple):
@@ -399,6 +430,33 @@ def _sigmas(m: _Meas) -> Tuple[float, float, float]:
     return sx, sy, syaw
 
 
+#: Largest variance each axis (x, y, yaw) of a covariance may claim [m^2, m^2, rad^2].
+_MAX_VARIANCE = np.array([MAX_COVARIANCE_SIGMA_POSITION ** 2, MAX_COVARIANCE_SIGMA_POSITION ** 2,
+                          MAX_COVARIANCE_SIGMA_YAW ** 2])
+
+
+def _covariance_bounds(cov: np.ndarray) -> str:
+    """Why the finite 3x3 ``cov`` is beyond physical bounds, or "" if it is not.
+
+    Comparisons only, no arithmetic on its entries: a variance above
+    :data:`_MAX_VARIANCE`, a negative variance, or an off-diagonal term larger
+    than any positive semi-definite matrix within those variances can hold
+    (|c_ij| <= sqrt(c_ii c_jj) <= sqrt(max_i max_j)). Whatever passes has every
+    entry below 1e4, so the symmetry and eigenvalue tests that follow cannot
+    overflow.
+    """
+    diag = np.diag(cov)
+    if np.any(diag > _MAX_VARIANCE):
+        return "a sigma beyond physical bounds (%g m, %g rad): variances %s" % (
+            MAX_COVARIANCE_SIGMA_POSITION, MAX_COVARIANCE_SIGMA_YAW, np.array2string(diag, precision=3))
+    if np.any(diag < 0.0):
+        return "covariance is not positive semi-definite (a negative variance)"
+    limit = np.sqrt(np.outer(_MAX_VARIANCE, _MAX_VARIANCE))
+    if np.any(np.abs(cov) > limit):
+        return "covariance has an off-diagonal term beyond physical bounds"
+    return ""
+
+
 def _rot3(yaw: float) -> np.ndarray:
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -433,6 +491,9 @@ class DockFilter:
         self._floor = np.diag([c.min_sigma_position ** 2, c.min_sigma_position ** 2, c.min_sigma_yaw ** 2])
         self._default_R = np.diag([c.default_sigma_position ** 2, c.default_sigma_position ** 2,
                                    c.default_sigma_yaw ** 2])
+        #: Times the state became non-finite and the belief was forgotten, since construction
+        #: (a safety counter: :meth:`reset` keeps it).
+        self.state_resets = 0
         self.reset()
 
     @classmethod
@@ -441,11 +502,20 @@ class DockFilter:
         return cls(config_from_mapping(FilterConfig, params, "filter"))
 
     def reset(self) -> None:
-        """Forget the belief, the buffers and the counters."""
+        """Forget the belief, the buffers and the counters (but :attr:`state_resets`)."""
+        self._forget_belief()
+        self._last_stamp: Optional[float] = None
+        self.accepted = 0
+        self.ignored = 0
+        self.reinitialisations = 0
+        self.rejected_by_reason: Dict[str, int] = {r: 0 for r in REJECT_REASONS}
+        self.last_reason = "no estimate yet"
+
+    def _forget_belief(self) -> None:
+        """Back to uninitialised: belief, buffers, hold and freeze cleared; counters and the last stamp kept."""
         self._mu: Optional[np.ndarray] = None
         self._P: Optional[np.ndarray] = None
         self._t_belief = 0.0  # stamp the belief refers to
-        self._last_stamp: Optional[float] = None
         self._last_accept_t: Optional[float] = None
         self._init_buf: List[_Meas] = []
         self._recover_buf: Deque[_Meas] = collections.deque(maxlen=self.config.recover_count)
@@ -454,11 +524,23 @@ class DockFilter:
         self._reject_hold_since: Optional[float] = None
         self._reject_hold_reason = ""
         self._frozen_by_caller = False
-        self.accepted = 0
-        self.ignored = 0
-        self.reinitialisations = 0
-        self.rejected_by_reason: Dict[str, int] = {r: 0 for r in REJECT_REASONS}
-        self.last_reason = "no estimate yet"
+
+    def _state_is_finite(self, t: float) -> bool:
+        """The belief, its covariance and their prediction to ``t`` hold no NaN/inf."""
+        if self._mu is None:
+            return True
+        if self._P is None or not (np.all(np.isfinite(self._mu)) and np.all(np.isfinite(self._P))):
+            return False
+        with np.errstate(over="ignore", invalid="ignore"):
+            return bool(np.all(np.isfinite(self._P_at(t))))
+
+    def _reset_non_finite(self, why: str) -> FilterUpdate:
+        """The state went non-finite (it must not): forget the belief, count it and say why."""
+        self._forget_belief()
+        self._last_stamp = None  # a stamp that broke the arithmetic (1e308) must not block all later ones
+        self.state_resets += 1
+        self.last_reason = "reset: filter state became non-finite (%s); belief forgotten" % (why,)
+        return FilterUpdate(False, "reset", self.last_reason, float("nan"))
 
     # -- queries --------------------------------------------------------------
 
@@ -510,12 +592,21 @@ class DockFilter:
         """
         if not self._frozen_by_caller or self._mu is None:
             return False
+        values = (float(belief.x), float(belief.y), float(belief.yaw))
+        if not (all(math.isfinite(v) for v in values) and max(abs(values[0]), abs(values[1])) <= MAX_POSE_COORDINATE
+                and abs(values[2]) <= MAX_POSE_YAW):
+            return False
         self._mu = np.array([belief.x, belief.y, belief.yaw], dtype=float)
         self.last_reason = "relocated: %s" % (reason,)
         return True
 
     def state(self, t: float) -> FilterState:
-        """Snapshot at time ``t`` [s]: belief, hold flag (staleness is judged against ``t``), counters."""
+        """Snapshot at time ``t`` [s]: belief, hold flag (staleness is judged against ``t``), counters.
+
+        A belief whose prediction to ``t`` is not finite is forgotten first (module docstring).
+        """
+        if not self._state_is_finite(t):
+            self._reset_non_finite("covariance predicted to t = %r" % (t,))
         frozen = self.initialised and (self.config.mode == "first_estimate" or self._frozen_by_caller)
         holding, reason, since = False, "", None
         if self.initialised and not frozen:
@@ -540,7 +631,7 @@ class DockFilter:
             last_accepted_t=self._last_accept_t, consecutive_rejections=self._consecutive_rejections,
             accepted=self.accepted, rejected=self.rejected,
             rejected_by_reason=dict(self.rejected_by_reason), ignored=self.ignored, pending=len(self._init_buf),
-            reinitialisations=self.reinitialisations, last_reason=self.last_reason,
+            reinitialisations=self.reinitialisations, last_reason=self.last_reason, state_resets=self.state_resets,
         )
 
     # -- the update -----------------------------------------------------------
@@ -549,8 +640,20 @@ class DockFilter:
         """Gate one estimate received at time ``t`` [s] and fold it into the belief if it passes.
 
         Never raises on a bad estimate: it is counted under its reason and the
-        reason is returned (and kept in :attr:`last_reason`).
+        reason is returned (and kept in :attr:`last_reason`). Never leaves the
+        state non-finite: if the arithmetic broke anyway, the belief is
+        forgotten and the outcome is ``reset``.
         """
+        try:
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                result = self._update(t, estimate)
+        except (np.linalg.LinAlgError, GeometryError, FloatingPointError) as err:
+            return self._reset_non_finite("%s: %s" % (type(err).__name__, err))
+        if not self._state_is_finite(t):
+            return self._reset_non_finite("after an update at t = %r" % (t,))
+        return result
+
+    def _update(self, t: float, estimate: DockEstimate) -> FilterUpdate:
         if self._mu is not None and self._frozen_by_caller:
             self.ignored += 1
             self.last_reason = "ignored: belief frozen for the final approach"
@@ -612,6 +715,11 @@ class DockFilter:
             return None, "not_finite", "malformed estimate: %s" % (err,)
         if not (all(math.isfinite(v) for v in nums) and np.all(np.isfinite(cov))):
             return None, "not_finite", "estimate has NaN/inf values"
+        poses = (e.relative, e.world)
+        if any(max(abs(float(p.x)), abs(float(p.y))) > MAX_POSE_COORDINATE or abs(float(p.yaw)) > MAX_POSE_YAW
+               for p in poses):
+            return None, "implausible", "pose beyond physical bounds (|x|, |y| <= %g m, |yaw| <= %g rad)" % (
+                MAX_POSE_COORDINATE, MAX_POSE_YAW)
         stamp = float(e.stamp)
         if self._last_stamp is not None and stamp <= self._last_stamp:
             return None, "out_of_order", "stamp %.3f not after the last one (%.3f)" % (stamp, self._last_stamp)
@@ -622,6 +730,9 @@ class DockFilter:
         if not np.any(cov):
             cov = self._default_R
         else:
+            bounds = _covariance_bounds(cov)
+            if bounds:
+                return None, "bad_covariance", bounds
             if not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-12):
                 return None, "bad_covariance", "covariance is not symmetric"
             cov = 0.5 * (cov + cov.T)

@@ -101,6 +101,8 @@ from typing import Any, Deque, Dict, List, Mapping, NamedTuple, Optional
 
 from usv_docking.geometry import Pose2D, wrap_angle
 from usv_docking.pbvs.dock_filter import (
+    MAX_POSE_COORDINATE,
+    MAX_POSE_YAW,
     DockFilter,
     FilterConfig,
     FilterState,
@@ -430,6 +432,8 @@ class DockingSupervisor:
         #: Wedge re-localisations since construction.
         self.wedges = 0
         self._wedge_moves = 0  # across-moves in this final approach
+        #: Boat poses refused as implausible (see :meth:`update`) since construction.
+        self.refused_poses = 0
         #: How often each of :data:`RULES` fired since :meth:`start` (what DockingState reports).
         self.rule_counts: Dict[str, int] = dict.fromkeys(RULES, 0)
 
@@ -489,9 +493,22 @@ class DockingSupervisor:
 
         ``world_T_base``: the boat's pose W_T_B now (None if odometry is missing:
         the phase and goal are kept). ``filter_state``: ``DockFilter.state(t)``.
+
+        A boat pose that is not finite or beyond physical bounds (|x|, |y| >
+        ``MAX_POSE_COORDINATE``, |yaw| > ``MAX_POSE_YAW``: a broken transform) is
+        refused before any arithmetic: the phase is kept, no goal is commanded
+        (the controller holds neutral), the reason says why and
+        :attr:`refused_poses` counts it. A belief beyond the same bounds is
+        treated as no belief.
         """
         phase0 = self.phase
         belief = filter_state.belief if filter_state.initialised else None
+        if belief is not None and not _plausible(belief):
+            belief = None
+        refused = world_T_base is not None and not _plausible(world_T_base)
+        if refused:
+            self.refused_poses += 1
+            world_T_base = None
         # Step since the previous cycle; a long gap (paused, no odometry) must not wind anything up.
         dt = 0.0 if self._t_last is None else min(max(t - self._t_last, 0.0), 0.5)
         self._t_last = t
@@ -516,6 +533,11 @@ class DockingSupervisor:
         else:
             assert belief is not None and d_T_b is not None  # _check_aborts aborted otherwise
             self._dock_phases(t, dt, belief, world_T_base, d_T_b, filter_state)
+
+        if refused and self.phase not in (IDLE, ABORTED):
+            self._goal = None
+            self.reason = "%s: implausible boat pose (beyond %g m or not finite), refused: no goal, holding" % (
+                PHASE_NAMES[self.phase], MAX_POSE_COORDINATE)
 
         if self.phase not in (FINAL, DOCKED):
             self.freeze_belief = False
@@ -871,6 +893,16 @@ class DockingSupervisor:
         near = min(1.0, max(0.0, 1.0 - (carrot_x - b.x) / lookahead))
         carrot_y = near * b.y + (1.0 - near) * aim_y
         return belief.compose(Pose2D(carrot_x, carrot_y, 0.0))
+
+
+def _plausible(pose: Pose2D) -> bool:
+    """``pose`` is finite and within the physical bounds the dock filter also applies."""
+    try:
+        x, y, yaw = float(pose.x), float(pose.y), float(pose.yaw)
+    except (TypeError, ValueError):
+        return False
+    return (all(math.isfinite(v) for v in (x, y, yaw)) and max(abs(x), abs(y)) <= MAX_POSE_COORDINATE
+            and abs(yaw) <= MAX_POSE_YAW)
 
 
 def sync_filter(supervisor: DockingSupervisor, dock_filter: DockFilter, t: float) -> List[str]:
