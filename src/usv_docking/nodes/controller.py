@@ -8,6 +8,14 @@ command as ``ThrustCommand``. Anything wrong — estop, STOP mode, a stale goal,
 stale or NaN odometry, a lost serial link — gives neutral PWM with the reason
 in the message and on ``/diagnostics``.
 
+The subscriber callbacks and the cycle timer are
+:func:`~usv_docking.nodes.common.guarded`: an exception in any of them is
+logged (throttled) and the node keeps running. odom and cmd_vel drop the
+message (what they store goes stale, which the gate turns into neutral);
+estop and the cycle send a neutral, disarmed frame to the STM32 at once. An
+exception escaping the rospy.Timer would end the cycle for good, leaving the
+MCU's watchdog as the only safety.
+
 Subscribes
     ``odom`` (nav_msgs/Odometry, twist in the body frame), ``cmd_vel``
     (geometry_msgs/Twist, MANUAL mode), ``estop`` (std_msgs/Bool: True stops
@@ -51,7 +59,7 @@ from usv_docking.control.cascade import (
 )
 from usv_docking.geometry import GeometryError, transform3d_from_pose_msg
 from usv_docking.msg import ThrustCommand
-from usv_docking.nodes.common import TF_ERRORS, param, run_node
+from usv_docking.nodes.common import TF_ERRORS, guarded, param, run_node
 from usv_docking.srv import SetMode, SetModeResponse
 from usv_docking.stm32.link import SerialLink
 
@@ -83,9 +91,11 @@ class ControllerNode:
         self.link = SerialLink(p["port"], p["baud"], write_timeout=p["write_timeout"],
                                reconnect_interval=p["reconnect_interval"], interbyte_timeout=p["interbyte_timeout"])
         self.pub = rospy.Publisher("~command", ThrustCommand, queue_size=10)
-        rospy.Subscriber("odom", Odometry, self.on_odom, queue_size=20)
-        rospy.Subscriber("cmd_vel", Twist, self.on_cmd_vel, queue_size=5)
-        rospy.Subscriber("estop", Bool, self.on_estop, queue_size=5)
+        # A dropped odom or cmd_vel message needs no action: what it would have stored goes stale,
+        # and the cycle's safety gate turns that into neutral.
+        rospy.Subscriber("odom", Odometry, guarded("controller", self.on_odom), queue_size=20)
+        rospy.Subscriber("cmd_vel", Twist, guarded("controller", self.on_cmd_vel), queue_size=5)
+        rospy.Subscriber("estop", Bool, guarded("controller", self.on_estop, self.neutral), queue_size=5)
         rospy.Service("~set_mode", SetMode, self.on_set_mode)
         self.reconfigure = ReconfigureServer(ControllerReconfigure, self.on_reconfigure)
         self.diag = Updater()
@@ -94,7 +104,7 @@ class ControllerNode:
         rospy.on_shutdown(self.shutdown)
         rospy.loginfo("controller: %s mode, goal %s in %s, STM32 on %s at %.0f Hz",
                       self.mode.name, self.goal_frame, self.base_frame, p["port"], p["rate_hz"])
-        self.timer = rospy.Timer(rospy.Duration(self.period), self.cycle)
+        self.timer = rospy.Timer(rospy.Duration(self.period), guarded("controller", self.cycle, self.neutral))
 
     # -- inputs (callbacks only store) -------------------------------------------
 
@@ -180,6 +190,12 @@ class ControllerNode:
         msg.reason = out.reason
         self.pub.publish(msg)
         self.diag.update()
+
+    def neutral(self):
+        """The safe state after a failed callback: one neutral, disarmed frame to the STM32 now."""
+        n = self.ctrl.config.pwm_neutral
+        with self.cycle_lock:
+            self.link.send_command(n, n, False, time.monotonic())
 
     def diagnose(self, stat):
         out = self.last_out

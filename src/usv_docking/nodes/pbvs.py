@@ -10,6 +10,12 @@ the boat's pose into a phase and a goal, published through tf2 as
 No goal (IDLE, SEARCH before a belief, ABORTED) means no ``dock_goal``
 broadcast: the controller's goal goes stale and it holds neutral.
 
+The estimate callback and the cycle timer are :func:`~usv_docking.nodes.common.guarded`:
+an exception in either is logged (throttled) and the node goes to its safe
+state (no goal this cycle, a DockingState saying why) and keeps running; an
+exception escaping a rospy.Timer would end the cycle for good. A filter state
+that became non-finite (it resets itself, uninitialised) is logged as an error.
+
 Subscribes
     ``estimate`` (usv_docking/DockPoseEstimate): ndpe_node's, or an oracle's.
 tf2
@@ -38,7 +44,7 @@ from std_srvs.srv import Trigger, TriggerResponse
 
 from usv_docking.geometry import GeometryError, Pose2D, quaternion_from_yaw, transform3d_from_pose_msg
 from usv_docking.msg import DockingState, DockPoseEstimate
-from usv_docking.nodes.common import TF_ERRORS, param, run_node
+from usv_docking.nodes.common import TF_ERRORS, guarded, param, run_node
 from usv_docking.pbvs.dock_filter import DockFilter, estimate_from_msg
 from usv_docking.pbvs.supervisor import PHASE_NAMES, DockingSupervisor, load_pbvs_config, sync_filter
 
@@ -79,19 +85,22 @@ class PbvsNode:
         self.goal_pub = rospy.Publisher("~goal", PoseStamped, queue_size=10)
         self.dock_pub = rospy.Publisher("~dock", PoseStamped, queue_size=10)
         self.last_phase = None
-        rospy.Subscriber("estimate", DockPoseEstimate, self.on_estimate, queue_size=10)
+        self.state_resets = 0  # the filter's, as last logged
+        rospy.Subscriber("estimate", DockPoseEstimate, guarded("pbvs", self.on_estimate), queue_size=10)
         rospy.Service("~start", Trigger, self.on_start)
         rospy.Service("~abort", Trigger, self.on_abort)
         if self.cfg.node.autostart:
             self.supervisor.start(rospy.get_time())
-        self.timer = rospy.Timer(rospy.Duration(1.0 / self.cfg.node.rate_hz), self.cycle)
+        self.timer = rospy.Timer(rospy.Duration(1.0 / self.cfg.node.rate_hz),
+                                 guarded("pbvs", self.cycle, self.safe_state))
         rospy.loginfo("pbvs: %s mode, goal frame %s in %s, %s", self.cfg.filter.mode, self.cfg.node.goal_frame,
                       self.world_frame, "started" if self.cfg.node.autostart else "waiting for ~start")
 
     def on_estimate(self, msg):
         with self.lock:
             r = self.filter.update(rospy.get_time(), estimate_from_msg(msg))
-        if not r.accepted and r.outcome not in ("pending", "ignored"):
+        # A "reset" (the filter's state went non-finite) is logged by the cycle, from the counter.
+        if not r.accepted and r.outcome not in ("pending", "ignored", "reset"):
             rospy.logwarn_throttle(2.0, "pbvs: estimate rejected (%s): %s" % (r.outcome, r.detail))
 
     def on_start(self, _req):
@@ -127,6 +136,10 @@ class PbvsNode:
                 fs = self.filter.state(t)
         for what in done:
             rospy.loginfo("pbvs: %s", what)
+        if fs.state_resets > self.state_resets:
+            self.state_resets = fs.state_resets
+            rospy.logerr_throttle(2.0, "pbvs: the dock filter's state became non-finite, belief forgotten (%d so far); "
+                                  "filter: %s" % (fs.state_resets, fs.last_reason))
         now = rospy.Time.now()
         if out.phase != self.last_phase:
             rospy.loginfo("pbvs: phase %s: %s", PHASE_NAMES[out.phase], out.reason)
@@ -152,6 +165,20 @@ class PbvsNode:
         for rule, n in self.supervisor.rule_counts.items():
             setattr(s, rule, n)
         s.reason = out.reason
+        self.state_pub.publish(s)
+
+    def safe_state(self):
+        """After a failed cycle: no goal was broadcast (the controller's goal goes stale: neutral);
+        say so on ``~state``."""
+        s = DockingState()
+        s.header.stamp = rospy.Time.now()
+        s.header.frame_id = self.world_frame
+        s.phase = self.supervisor.phase
+        s.dock.x = s.dock.y = s.dock.theta = math.nan
+        s.goal.x = s.goal.y = s.goal.theta = math.nan
+        s.distance_error = s.heading_error = math.nan
+        s.accepted_estimates, s.rejected_estimates = self.filter.accepted, self.filter.rejected
+        s.reason = "pbvs: cycle failed (see the log): no goal this cycle"
         self.state_pub.publish(s)
 
 
