@@ -372,11 +372,106 @@ def test_dataset_check_output(tmp_path, capsys):
 def test_decode_check_finds_bad_images(tmp_path):
     path = str(tmp_path / "s")
     write_scene(path, 3)
-    with open(os.path.join(path, "images", "000001.png"), "r+b") as f:
-        f.truncate(100)
-    assert load_scene(path).issues == []  # exists: fine without decoding
+    # A flipped byte in the pixel data: header and length look whole, only decoding sees it.
+    corrupt_middle(os.path.join(path, "images", "000001.png"))
+    assert load_scene(path).issues == []  # the header check alone passes it
     issues = load_scene(path, verify_images=True).issues
     assert [(i.line, i.kind) for i in issues] == [(3, "bad_image")]
+
+
+def corrupt_middle(png_path):
+    with open(png_path, "r+b") as f:
+        data = bytearray(f.read())
+        data[len(data) // 2] ^= 0xFF
+        f.seek(0)
+        f.write(bytes(data))
+
+
+def damage_images(path):
+    """Rows 1-3 (lines 3-5) get an empty, a truncated and a wrong-size image; row 4 (line 6) a corrupt middle."""
+    images = os.path.join(path, "images")
+    open(os.path.join(images, "000001.png"), "wb").close()
+    with open(os.path.join(images, "000002.png"), "r+b") as f:
+        f.truncate(300)
+    with open(os.path.join(images, "000003.png"), "wb") as f:
+        f.write(encode_png(np.zeros((SMALL_H, SMALL_W + 1), dtype=np.uint8)))
+    corrupt_middle(os.path.join(images, "000004.png"))
+
+
+def test_the_reader_sees_empty_truncated_and_wrong_size_images(tmp_path):
+    path = str(tmp_path / "s")
+    write_scene(path, 6)
+    damage_images(path)
+    scene = load_scene(path)
+    assert [(i.line, i.kind) for i in scene.issues] == [(3, "bad_image"), (4, "bad_image"), (5, "bad_image")]
+    assert all(i.path.endswith("labels.csv") for i in scene.issues)
+    assert [r.index for r in scene.records] == [0, 4, 5]
+
+
+def test_dataset_check_decodes_every_image_unless_fast(tmp_path, capsys):
+    write_scene(str(tmp_path / "scene_000"), 6)
+    damage_images(str(tmp_path / "scene_000"))
+    assert store.main([str(tmp_path), "--fast"]) == 1
+    out = capsys.readouterr().out
+    assert "labels.csv:5:" in out and "labels.csv:6:" not in out  # --fast: headers only
+    assert store.main([str(tmp_path)]) == 1
+    out = capsys.readouterr().out
+    assert all("labels.csv:%d:" % n in out for n in (3, 4, 5, 6))
+    assert "scene_000: 2 rows, 4 issues" in out
+
+
+def test_repair_quarantines_rows_with_bad_images(tmp_path, capsys):
+    path = str(tmp_path / "scene_000")
+    write_scene(path, 6)
+    damage_images(path)
+    assert store.main([str(tmp_path), "--repair"]) == 0  # nothing left to report after the repair
+    capsys.readouterr()
+    assert sorted(os.listdir(os.path.join(path, "images"))) == ["000000.png", "000005.png"]
+    quarantined = sorted(os.listdir(os.path.join(path, "quarantine")))
+    assert quarantined == ["000001.png", "000002.png", "000003.png", "000004.png", "dropped_rows.txt"]
+    with open(os.path.join(path, "quarantine", "dropped_rows.txt")) as f:
+        assert len(f.read().splitlines()) == 4
+    scene = load_scene(path, verify_images=True)
+    assert scene.issues == [] and [r.index for r in scene.records] == [0, 5]
+    assert scene.meta.repairs[-1]["bad_images"] == 4 and scene.meta.counts["rows"] == 2
+    assert store.main([str(tmp_path)]) == 0
+
+
+def test_resuming_a_scene_quarantines_a_bad_image_and_numbers_past_it(tmp_path):
+    path = str(tmp_path / "s")
+    write_scene(path, 3)
+    open(os.path.join(path, "images", "000002.png"), "wb").close()  # the last one: its number stays taken
+    rs = np.random.RandomState(5)
+    with SceneWriter(path) as w:
+        assert w.repair_report.bad_images == 1 and w.repair_report.orphan_images == 0
+        assert w.append(make_image(rs), make_pair(9, rs), now=0.0) == 3
+    assert os.path.isfile(os.path.join(path, "quarantine", "000002.png"))
+    assert [r.index for r in load_scene(path, verify_images=True).records] == [0, 1, 3]
+
+
+def write_non_utf8_meta(path):
+    with open(os.path.join(path, "meta.yaml"), "ab") as f:
+        f.write(b"\nnote: caf\xe9 \xff\xfe\n")
+
+
+def test_a_meta_yaml_that_is_not_utf8_is_one_clear_error(tmp_path, capsys):
+    path = str(tmp_path / "data" / "scene_000")
+    write_scene(path, 2)
+    write_non_utf8_meta(path)
+    meta_path = os.path.join(path, "meta.yaml")
+    # The reader reports it (and keeps the rows), naming the file.
+    scene = load_scene(path)
+    assert [(i.path, i.kind) for i in scene.issues] == [(meta_path, "meta")]
+    assert meta_path in scene.issues[0].message and len(scene) == 2
+    assert [i.kind for i in load_dataset(str(tmp_path / "data")).issues] == ["meta"]
+    # The writer refuses to resume it, with a DatasetError naming the file.
+    with pytest.raises(DatasetError) as err:
+        SceneWriter(path)
+    assert meta_path in str(err.value)
+    # dataset_check, with and without --repair: exit 1 (an issue remains), no traceback.
+    assert store.main([str(tmp_path / "data")]) == 1
+    assert store.main([str(tmp_path / "data"), "--repair"]) == 1
+    assert meta_path in capsys.readouterr().out
 
 
 def test_unusable_tables(tmp_path):

@@ -147,3 +147,49 @@ def test_augmented_copies_stay_with_their_source(tmp_path):
     train_groups = set(split.train.groups)
     assert train_groups.isdisjoint(set(split.val.groups))
     assert len(split.val) == 6  # 3 of 10 sources, with their copies
+
+
+def test_bad_images_are_skipped_and_counted_never_raised_mid_epoch(tmp_path):
+    root = str(tmp_path / "data")
+    write_scene(os.path.join(root, "scene_000"), 6)
+    images = os.path.join(root, "scene_000", "images")
+    open(os.path.join(images, "000001.png"), "wb").close()  # found by the reader: not an item
+    ds = DockingDataset(root)
+    assert len(ds) == 5 and [i.kind for i in ds.issues] == ["bad_image"]
+    # One that goes bad after loading (a disk error mid-epoch): the next readable item stands in.
+    with open(os.path.join(images, "000003.png"), "wb") as f:
+        f.write(b"\x89PNG\r\n\x1a\n not an image any more")
+    bad = ds.image_paths.index(os.path.join(root, "scene_000", "images", "000003.png"))
+    with pytest.warns(UserWarning, match="000003.png"):
+        items = [ds[i] for i in range(len(ds))]
+    assert ds.skipped_images == 1
+    assert all(image.shape == (1, 224, 224) for image, _label in items)
+    assert torch.equal(items[bad][1], items[bad + 1][1])
+    # Known bad from now on: a whole epoch through a DataLoader, no warning, no raise, still one.
+    batches = list(torch.utils.data.DataLoader(ds, batch_size=2))
+    assert sum(len(labels) for _images, labels in batches) == 5 and ds.skipped_images == 1
+
+
+def test_no_readable_image_at_all_is_a_dataset_error(tmp_path):
+    from usv_docking.dataset.store import DatasetError
+
+    root = str(tmp_path / "data")
+    write_scene(os.path.join(root, "scene_000"), 2)
+    ds = DockingDataset(root)
+    for p in ds.image_paths:
+        with open(p, "wb") as f:
+            f.write(b"junk")
+    with pytest.warns(UserWarning), pytest.raises(DatasetError):
+        ds[0]
+    with pytest.raises(IndexError):
+        ds[2]
+
+
+def test_a_meta_yaml_that_is_not_utf8_does_not_crash_the_dataset(tmp_path):
+    root = str(tmp_path / "data")
+    write_scene(os.path.join(root, "scene_000"), 3)
+    meta = os.path.join(root, "scene_000", "meta.yaml")
+    with open(meta, "ab") as f:
+        f.write(b"\nnote: caf\xe9\n")
+    ds = DockingDataset(root)
+    assert [(i.path, i.kind) for i in ds.issues] == [(meta, "meta")]

@@ -44,9 +44,11 @@ Durability (the logger must never lose or mislabel data):
   the image folder are fsync'd at least every ``flush_interval`` seconds
   (time passed in), so a power cut loses at most the last second;
 * re-opening a scene with :class:`SceneWriter` (or ``dataset_check --repair``)
-  repairs it: a truncated last line and rows whose image is missing are
-  dropped, images without a row are moved to ``quarantine/``, stray temp files
-  are removed, all counted; numbering continues after the highest index seen.
+  repairs it: a truncated last line and rows whose image is missing or
+  unusable (empty, truncated, wrong size: :func:`check_png_file`) are
+  dropped, images without a row and the unusable ones are moved to
+  ``quarantine/``, stray temp files are removed, all counted; numbering
+  continues after the highest index seen.
 
 The reader (:func:`load_scene`, :func:`load_dataset`) never fails on a bad
 row: it skips it and reports a :class:`DatasetIssue` with the file and line
@@ -95,6 +97,8 @@ __all__ = [
     "encode_png",
     "decode_png",
     "read_png",
+    "check_png_file",
+    "verify_png_file",
     "write_file_atomic",
     "image_name",
     "SceneMeta",
@@ -309,6 +313,69 @@ def read_png(path: str) -> np.ndarray:
         return decode_png(f.read())
 
 
+_IEND_CHUNK = _png_chunk(b"IEND", b"")
+#: How far from the end of a PNG its IEND chunk may sit (other tools may append a few bytes).
+_IEND_SEARCH = 1024
+
+
+def check_png_file(path: str, width: Optional[int] = None, height: Optional[int] = None) -> Optional[str]:
+    """Why the PNG at ``path`` is unusable without decoding it, or None if it looks whole.
+
+    Reads only its first 33 and last ~1 KiB bytes: not empty, the PNG
+    signature, an IHDR chunk first with a good CRC saying 8-bit grey,
+    non-interlaced and (when given) ``width`` x ``height`` [px], and an IEND
+    chunk at the end (a file cut short has none). Catches a zero-byte,
+    truncated or wrong-size image in microseconds; a corrupted middle needs
+    :func:`verify_png_file`.
+    """
+    try:
+        with open(path, "rb") as f:
+            head = f.read(33)
+            size = f.seek(0, os.SEEK_END)
+            f.seek(max(len(head), size - _IEND_SEARCH))
+            tail = f.read()
+    except OSError as e:
+        return "cannot read: %s" % (e.strerror or e)
+    if size == 0:
+        return "empty file"
+    if not head.startswith(_PNG_SIGNATURE):
+        return "not a PNG file"
+    if len(head) < 33 or head[8:16] != struct.pack(">I", 13) + b"IHDR":
+        return "truncated PNG (no IHDR chunk)"
+    (crc,) = struct.unpack(">I", head[29:33])
+    if zlib.crc32(head[12:29]) & 0xFFFFFFFF != crc:
+        return "PNG chunk b'IHDR' has a bad CRC"
+    w, h, depth, ctype, _comp, _filt, interlace = struct.unpack(">IIBBBBB", head[16:29])
+    if depth != 8 or ctype != 0 or interlace != 0:
+        return "unsupported PNG: bit depth %d, colour type %d, interlace %d (want 8, 0, 0)" % (depth, ctype, interlace)
+    if width is not None and height is not None and (w, h) != (width, height):
+        return "is %dx%d, meta.yaml says %dx%d" % (w, h, width, height)
+    if _IEND_CHUNK not in tail:
+        return "truncated PNG (no IEND chunk)"
+    return None
+
+
+def verify_png_file(path: str, width: Optional[int] = None, height: Optional[int] = None) -> Optional[str]:
+    """:func:`check_png_file`, then decode it all (every chunk's CRC, the pixel data): why it is bad, or None.
+
+    About 10-15 ms per 848x800 image with :func:`decode_png`; OpenCV's
+    ``imdecode`` measured about as fast (11 against 14 ms on a busy host),
+    not worth a dependency the boat's Python lacks.
+    """
+    why = check_png_file(path, width, height)
+    if why is not None:
+        return why
+    try:
+        img = read_png(path)
+    except OSError as e:
+        return "cannot read: %s" % (e.strerror or e)
+    except DatasetError as e:
+        return str(e)
+    if width is not None and height is not None and img.shape != (height, width):
+        return "is %dx%d, meta.yaml says %dx%d" % (img.shape[1], img.shape[0], width, height)
+    return None
+
+
 # ----------------------------------------------------------------------------
 # Durable file primitives.
 
@@ -517,10 +584,17 @@ class SceneMeta:
 def _read_meta(scene_dir: str) -> SceneMeta:
     path = os.path.join(scene_dir, META_FILE)
     try:
-        with open(path, encoding="utf-8") as f:
-            data = yaml.safe_load(f)
+        with open(path, "rb") as f:
+            raw = f.read()
     except OSError as e:
         raise DatasetError("%s: cannot read: %s" % (path, e)) from e
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw.count(b"\n", 0, e.start) + 1
+        raise DatasetError("%s:%d: not UTF-8 text (byte 0x%02x at offset %d)" % (path, line, raw[e.start], e.start)) from e
+    try:
+        data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         line = ":%d" % (mark.line + 1) if mark is not None else ""
@@ -794,8 +868,10 @@ def load_scene(path: str, check_images: bool = True, verify_images: bool = False
     values, duplicate index, a truncated last line, a label that does not
     follow from the row's odometry and meta.yaml's dock and mount
     (``label_mismatch``), and (``check_images``) a
-    missing image file; ``verify_images`` also decodes every image and checks
-    its size against meta.yaml (slow: ~10 ms per 848x800 image).
+    missing image file or one whose header says it is unusable
+    (:func:`check_png_file`: empty, truncated, not 8-bit grey, not meta.yaml's
+    size; microseconds per image); ``verify_images`` also decodes every image
+    (:func:`verify_png_file`, slow: ~10 ms per 848x800 image).
 
     Raises :class:`DatasetError` only when the table is unusable (missing, no
     header, required columns missing).
@@ -869,23 +945,10 @@ def load_scene(path: str, check_images: bool = True, verify_images: bool = False
                     DatasetIssue(table_path, line_no, "missing_image", "image %s does not exist" % rec.image, text)
                 )
                 continue
-        if verify_images:
-            try:
-                img = read_png(img_path)
-            except (OSError, DatasetError) as e:
-                issues.append(DatasetIssue(table_path, line_no, "bad_image", "image %s: %s" % (rec.image, e), text))
-                continue
-            if meta is not None and img.shape != (meta.image_height, meta.image_width):
-                issues.append(
-                    DatasetIssue(
-                        table_path,
-                        line_no,
-                        "bad_image",
-                        "image %s is %dx%d, meta.yaml says %dx%d"
-                        % (rec.image, img.shape[1], img.shape[0], meta.image_width, meta.image_height),
-                        text,
-                    )
-                )
+            size = (meta.image_width, meta.image_height) if meta is not None else (None, None)
+            why = (verify_png_file if verify_images else check_png_file)(img_path, *size)
+            if why is not None:
+                issues.append(DatasetIssue(table_path, line_no, "bad_image", "image %s: %s" % (rec.image, why), text))
                 continue
         seen[rec.index] = line_no
         seen_images[rec.image] = line_no
@@ -979,11 +1042,12 @@ class RepairReport(NamedTuple):
     temp_files_removed: int
     next_index: int
     issues: List[DatasetIssue]
+    bad_images: int = 0  #: rows dropped because their image is unusable; those images moved to quarantine/
 
     @property
     def changed(self) -> bool:
         """True if the repair modified anything on disk."""
-        return bool(self.rows_dropped or self.orphan_images or self.temp_files_removed)
+        return bool(self.rows_dropped or self.orphan_images or self.temp_files_removed or self.bad_images)
 
     def as_dict(self) -> Dict[str, int]:
         """The counts (for meta.yaml's ``repairs`` list)."""
@@ -992,6 +1056,7 @@ class RepairReport(NamedTuple):
             "rows_dropped": self.rows_dropped,
             "truncated_lines": self.truncated_lines,
             "missing_images": self.missing_images,
+            "bad_images": self.bad_images,
             "orphan_images": self.orphan_images,
             "temp_files_removed": self.temp_files_removed,
             "next_index": self.next_index,
@@ -999,13 +1064,15 @@ class RepairReport(NamedTuple):
 
     def __str__(self) -> str:
         return (
-            "%s: kept %d rows, dropped %d (%d truncated, %d without image), moved %d orphan images, removed %d temp files"
+            "%s: kept %d rows, dropped %d (%d truncated, %d without image, %d with a bad image), moved %d orphan "
+            "images, removed %d temp files"
             % (
                 self.path,
                 self.rows_kept,
                 self.rows_dropped,
                 self.truncated_lines,
                 self.missing_images,
+                self.bad_images,
                 self.orphan_images,
                 self.temp_files_removed,
             )
@@ -1043,7 +1110,16 @@ def _unique_path(path: str) -> str:
     return "%s.%d%s" % (base, k, ext)
 
 
-def _repair_locked(scene_dir: str, now_iso: str) -> RepairReport:
+def _issue_image(issue: DatasetIssue) -> Optional[str]:
+    """The image path (normalised, relative to the scene) named by a row issue's raw line, if any."""
+    try:
+        fields = next(csv.reader([issue.raw]))
+    except (csv.Error, StopIteration):
+        return None
+    return os.path.normpath(fields[1].strip()) if len(fields) > 1 and fields[1].strip() else None
+
+
+def _repair_locked(scene_dir: str, now_iso: str, verify_images: bool = False) -> RepairReport:
     table_path = os.path.join(scene_dir, LABELS_FILE)
     images_dir = os.path.join(scene_dir, IMAGES_DIR)
     temp_removed = 0
@@ -1054,11 +1130,13 @@ def _repair_locked(scene_dir: str, now_iso: str) -> RepairReport:
             if name.startswith(".") and name.endswith(_TMP_SUFFIX):
                 os.remove(os.path.join(d, name))
                 temp_removed += 1
-    scene = load_scene(scene_dir, check_images=True)
+    scene = load_scene(scene_dir, check_images=True, verify_images=verify_images)
     row_issues = [i for i in scene.issues if i.path == table_path and i.line > 0]
     truncated = sum(1 for i in row_issues if i.kind == "truncated")
     missing = sum(1 for i in row_issues if i.kind == "missing_image")
     referenced = {os.path.normpath(r.image) for r in scene.records}
+    # The images of rows dropped as bad_image go to quarantine/ with them (counted apart from orphans).
+    bad = {_issue_image(i) for i in row_issues if i.kind == "bad_image"} - {None} - referenced
     max_index = max((r.index for r in scene.records), default=-1)
     # Dropped rows keep their numbers reserved too (their image might sit in quarantine).
     for i in row_issues:
@@ -1073,6 +1151,7 @@ def _repair_locked(scene_dir: str, now_iso: str) -> RepairReport:
             if m:
                 max_index = max(max_index, int(m.group(1)))
     orphans: List[str] = []
+    bad_images: List[str] = []
     if os.path.isdir(images_dir):
         for name in sorted(os.listdir(images_dir)):
             m = _IMAGE_RE.match(name)
@@ -1080,10 +1159,10 @@ def _repair_locked(scene_dir: str, now_iso: str) -> RepairReport:
             if m:
                 max_index = max(max_index, int(m.group(1)))
             if rel not in referenced and os.path.isfile(os.path.join(images_dir, name)):
-                orphans.append(name)
-    if orphans or row_issues:
+                (bad_images if rel in bad else orphans).append(name)
+    if orphans or bad_images or row_issues:
         os.makedirs(quarantine, exist_ok=True)
-    for name in orphans:
+    for name in orphans + bad_images:
         os.replace(os.path.join(images_dir, name), _unique_path(os.path.join(quarantine, name)))
     issues = list(scene.issues)
     for name in orphans:
@@ -1116,17 +1195,21 @@ def _repair_locked(scene_dir: str, now_iso: str) -> RepairReport:
         temp_files_removed=temp_removed,
         next_index=max_index + 1,
         issues=issues,
+        bad_images=len(bad_images),
     )
 
 
-def repair_scene(scene_dir: str) -> RepairReport:
+def repair_scene(scene_dir: str, verify_images: bool = False) -> RepairReport:
     """Repair a scene in place (what re-opening with :class:`SceneWriter` does); see the module docstring.
 
+    Rows whose image is unusable are dropped and the image moved to
+    ``quarantine/``: by its header (:func:`check_png_file`) always, by
+    decoding it all (:func:`verify_png_file`, slow) with ``verify_images``.
     Raises :class:`DatasetError` if another process is writing the scene or its table is unusable.
     """
     lock = _SceneLock(scene_dir)
     try:
-        report = _repair_locked(scene_dir, _utc_now_iso())
+        report = _repair_locked(scene_dir, _utc_now_iso(), verify_images=verify_images)
         if report.changed:
             try:
                 meta = _read_meta(scene_dir)
@@ -1383,8 +1466,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """``dataset_check``: validate (and with ``--repair`` repair) dataset folders.
 
     Prints one line per issue (``file:line: message``) and a summary per
-    scene. Exit status 0 when no issues remain, 1 when some do, 2 when a scene
-    cannot be read at all.
+    scene. Every image is decoded and checked against meta.yaml's size unless
+    ``--fast`` (then only its header and length are). Exit status 0 when no
+    issues remain, 1 when some do, 2 when a scene cannot be read at all.
     """
     parser = argparse.ArgumentParser(
         prog="dataset_check",
@@ -1392,11 +1476,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     )
     parser.add_argument("paths", nargs="+", help="dataset folders (of scene folders) or scene folders")
     parser.add_argument(
-        "--repair", action="store_true", help="repair in place: drop bad rows, quarantine orphan images"
+        "--repair",
+        action="store_true",
+        help="repair in place: drop bad rows, quarantine orphan images and those of rows with a bad image",
     )
-    parser.add_argument("--decode", action="store_true", help="also decode every image and check its size (slow)")
+    parser.add_argument(
+        "--fast",
+        action="store_true",
+        help="check each image's header and length only, do not decode it (decoding takes ~10 ms per image)",
+    )
+    parser.add_argument("--decode", action="store_true", help=argparse.SUPPRESS)  # the default now; kept for scripts
     parser.add_argument("--quiet", action="store_true", help="print only the summary")
     args = parser.parse_args(argv)
+    verify = not args.fast
+    progress = verify and sys.stderr.isatty()
 
     status = 0
     total_rows = 0
@@ -1414,9 +1507,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         for scene_dir in scene_dirs:
             try:
                 if args.repair:
-                    report = repair_scene(scene_dir)
+                    report = repair_scene(scene_dir, verify_images=verify)
                     print(str(report))
-                scene = load_scene(scene_dir, check_images=True, verify_images=args.decode, progress=args.decode)
+                # After a repair every kept image was just decoded: the header check suffices.
+                scene = load_scene(
+                    scene_dir, check_images=True, verify_images=verify and not args.repair, progress=progress
+                )
             except DatasetError as e:
                 print("error: %s" % e, file=sys.stderr)
                 status = 2

@@ -24,6 +24,7 @@ dataset without augmentation is exactly a per-row split.
 from __future__ import annotations
 
 import os
+import warnings
 from typing import Any, Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple, Union
 
 import cv2
@@ -180,6 +181,14 @@ class DockingDataset(torch.utils.data.Dataset):
     :param normalizer: label normalisation; None returns raw labels [m, m, rad].
     :param preprocess: image array -> array or tensor (default :func:`default_preprocess`).
     :param image_reader: path -> image array (default :func:`read_image`).
+
+    Bad images never stop an epoch. Those the reader already finds (empty,
+    truncated, wrong size: ``bad_image`` in ``issues``) are not items at all.
+    One that fails later, when read or preprocessed, is skipped: item ``i``
+    is then the next readable one, the path is remembered as bad (not read
+    again) and counted in :attr:`skipped_images` (per process: with
+    DataLoader workers each worker counts its own). Only when no image at
+    all can be read is :class:`DatasetError` raised.
     """
 
     def __init__(
@@ -209,6 +218,13 @@ class DockingDataset(torch.utils.data.Dataset):
         self.normalizer = normalizer
         self.preprocess = preprocess
         self.image_reader = image_reader
+        #: Images found bad while reading items (path -> why), skipped ever since.
+        self.bad_image_paths: Dict[str, str] = {}
+
+    @property
+    def skipped_images(self) -> int:
+        """How many images were found bad while reading items (and skipped), in this process."""
+        return len(self.bad_image_paths)
 
     def __len__(self) -> int:
         return len(self.image_paths)
@@ -218,12 +234,36 @@ class DockingDataset(torch.utils.data.Dataset):
         return self.labels[i].copy()
 
     def __getitem__(self, i: int) -> Tuple[torch.Tensor, torch.Tensor]:
-        image = self.preprocess(self.image_reader(self.image_paths[i]))
-        if not isinstance(image, torch.Tensor):
-            image = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))
+        n = len(self.image_paths)
+        if not -n <= i < n:
+            raise IndexError("item %d of %d" % (i, n))
+        i %= n
+        for k in range(n):
+            j = (i + k) % n
+            image = self._image(self.image_paths[j])
+            if image is not None:
+                return image, self._label(j)
+        first = self.image_paths[0]
+        raise DatasetError("none of the %d images can be read (%s: %s)" % (n, first, self.bad_image_paths.get(first)))
+
+    def _image(self, path: str) -> Optional[torch.Tensor]:
+        """The preprocessed image at ``path``, or None (remembered, warned once) if it cannot be used."""
+        if path in self.bad_image_paths:
+            return None
+        try:
+            image = self.preprocess(self.image_reader(path))
+            if not isinstance(image, torch.Tensor):
+                image = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))
+        except (DatasetError, OSError, ValueError, cv2.error) as e:
+            self.bad_image_paths[path] = "%s: %s" % (type(e).__name__, e)
+            warnings.warn("skipping bad image %s (%d so far): %s" % (path, len(self.bad_image_paths), e), stacklevel=3)
+            return None
+        return image
+
+    def _label(self, i: int) -> torch.Tensor:
         label = self.labels[i]
         label = self.normalizer.normalize(label) if self.normalizer is not None else label.astype(np.float32)
-        return image, torch.from_numpy(np.asarray(label, dtype=np.float32))
+        return torch.from_numpy(np.asarray(label, dtype=np.float32))
 
 
 def _source_key(scene: Scene, rec: Any) -> str:
