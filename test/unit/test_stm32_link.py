@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import threading
@@ -12,7 +13,14 @@ import pytest
 import serial
 
 from usv_docking.stm32.link import LinkError, LinkState, SerialLink
-from usv_docking.stm32.protocol import CommandFrame, TelemetryFrame, decode_frame, encode
+from usv_docking.stm32.protocol import (
+    COMMAND_FRAME_SIZE,
+    CommandFrame,
+    ProtocolError,
+    TelemetryFrame,
+    decode_frame,
+    encode,
+)
 
 pytestmark = pytest.mark.py38  # every wait below has its own deadline: no pytest-timeout needed
 
@@ -82,10 +90,11 @@ def test_byte_log_replayed_through_a_pty_yields_exactly_the_valid_frames():
         assert got == expected
         s = link.stats
         assert s.frames_received == 7
-        assert s.crc_errors >= 2  # torn frame + the bit flip
+        assert s.crc_errors >= 1  # the bit flip
+        assert s.framing_errors + s.length_errors >= 3  # leading garbage, torn frame, boot text
         assert s.version_errors >= 1
         assert s.timeouts >= 2  # the paused partial and the trailing one
-        assert s.resyncs >= 3
+        assert (s.duplicates, s.gaps, s.frames_missed) == (0, 0, 0)  # seq 100 .. 106, none lost
         assert link.state is LinkState.CONNECTED
     finally:
         link.close()
@@ -137,7 +146,12 @@ class FakeFactory:
         return p
 
 
-def _telemetry(echo, seq=0):
+_TELEMETRY_SEQ = itertools.count(1000)
+
+
+def _telemetry(echo, seq=None):
+    """A telemetry frame echoing ``echo``; by default with the next MCU seq (a repeat would be dropped)."""
+    seq = next(_TELEMETRY_SEQ) & 0xFFFF if seq is None else seq
     return encode(TelemetryFrame(seq, echo, 1500, 1500, 0, 0, 0, 0, 0))
 
 
@@ -230,7 +244,7 @@ def test_open_flushes_stale_input_and_sequence_wraps():
     port = fac.ports[-1]
     assert link.send_command(1500, 1500, False, now=0.0) == 0xFFFF
     assert link.send_command(1500, 1500, False, now=0.0) == 0
-    assert len(port.tx) == 28
+    assert len(port.tx) == 2 * COMMAND_FRAME_SIZE
     # Bytes queued before the open are gone; the default first seq is random.
     stale = FakeFactory()
     real_call = stale.__call__
@@ -248,6 +262,40 @@ def test_open_flushes_stale_input_and_sequence_wraps():
         fresh = SerialLink("/dev/x", serial_factory=FakeFactory())
         seqs.add(fresh.send_command(1500, 1500, False, now=0.0))
     assert None not in seqs and len(seqs) > 1
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf"), None, 70000, -1])
+def test_bad_setpoints_raise_protocol_error_before_anything_happens(bad):
+    link, fac = make_link()
+    link.open(now=0.0)
+    for left, right in ((bad, 1500), (1500, bad)):
+        with pytest.raises(ProtocolError):
+            link.send_command(left, right, True, now=0.0)
+    assert fac.ports[-1].tx == bytearray() and link.stats.frames_sent == 0
+    assert link.send_command(1500.0, 1500, False, now=0.0) == 0  # the sequence did not move
+    assert decode_frame(bytes(fac.ports[-1].tx)) == CommandFrame(0, 1500, 1500, False)
+
+
+def test_duplicate_telemetry_is_dropped_and_gaps_are_counted():
+    link, fac = make_link()
+    link.open(now=0.0)
+    seq = link.send_command(1600, 1600, True, now=0.0)
+    port = fac.ports[-1]
+    port.rx += _telemetry(echo=seq, seq=10)
+    assert len(link.poll(now=0.01)) == 1
+    # The same frame again (a repeating adapter): dropped, so it cannot keep the link fresh.
+    port.rx += _telemetry(echo=seq, seq=10)
+    assert link.poll(now=0.15) == []
+    assert link.latest_telemetry_time == 0.01 and not link.telemetry_fresh(0.25, 0.2)
+    port.rx += _telemetry(echo=seq, seq=13)
+    assert len(link.poll(now=0.3)) == 1
+    s = link.stats
+    assert (s.frames_received, s.duplicates, s.gaps, s.frames_missed) == (2, 1, 1, 2)
+    # A reconnect is a new stream: the same number is not a duplicate there.
+    link.close()
+    link.open(now=1.0)
+    fac.ports[-1].rx += _telemetry(echo=0, seq=13)
+    assert len(link.poll(now=1.01)) == 1 and link.stats.duplicates == 1
 
 
 def test_bad_construction_and_percentiles():

@@ -1,7 +1,8 @@
-"""Protocol: CRC check value, round trips, the doc's worked examples, decoder resync/timeouts, property tests."""
+"""Protocol: CRC-32 check value, COBS vectors, round trips, the doc's worked examples, decoder rules, damage."""
 
 from __future__ import annotations
 
+import binascii
 import os
 import re
 import struct
@@ -12,15 +13,17 @@ from hypothesis import strategies as st
 
 from usv_docking.stm32.protocol import (
     COMMAND_FRAME_SIZE,
+    MAX_BLOCK,
     MSG_COMMAND,
     MSG_TELEMETRY,
-    SYNC,
     TELEMETRY_FRAME_SIZE,
     CommandFrame,
     Decoder,
     ProtocolError,
     TelemetryFrame,
-    crc16_ccitt_false,
+    cobs_decode,
+    cobs_encode,
+    crc32,
     decode_frame,
     encode,
 )
@@ -35,45 +38,102 @@ telemetry = st.builds(TelemetryFrame, u16, u16, u16, u16, u16, u16, u16, st.inte
 frames = st.one_of(commands, telemetry)
 
 
+def _packet(wire: bytes) -> bytes:
+    """The unstuffed packet of one encoded frame."""
+    assert wire[0] == 0 and wire[-1] == 0
+    return cobs_decode(wire[1:-1])
+
+
+def _wire(packet: bytes) -> bytes:
+    return b"\x00" + cobs_encode(packet) + b"\x00"
+
+
+def _with_crc(body: bytes) -> bytes:
+    return body + struct.pack("<I", crc32(body))
+
+
 def test_crc_check_value():
-    assert crc16_ccitt_false(b"123456789") == 0x29B1
-    assert crc16_ccitt_false(b"") == 0xFFFF
+    # The catalogued check value of CRC-32/ISO-HDLC, and the standard library agrees.
+    assert crc32(b"123456789") == 0xCBF43926 == binascii.crc32(b"123456789")
+    assert crc32(b"") == 0
     # Running CRC over pieces equals one pass.
-    assert crc16_ccitt_false(b"56789", crc16_ccitt_false(b"1234")) == 0x29B1
+    assert crc32(b"56789", crc32(b"1234")) == 0xCBF43926
 
 
-def _bitwise_crc(data: bytes) -> int:
-    crc = 0xFFFF
+def _bitwise_crc32(data: bytes) -> int:
+    """The bitwise reference of docs/protocol.md, transcribed: the doc's C code must agree with zlib."""
+    crc = 0xFFFFFFFF
     for b in data:
-        crc ^= b << 8
+        crc ^= b
         for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
-    return crc
+            crc = (crc >> 1) ^ 0xEDB88320 if crc & 1 else crc >> 1
+    return crc ^ 0xFFFFFFFF
 
 
 @given(st.binary(max_size=80))
-def test_table_crc_equals_bitwise_reference(data):
-    assert crc16_ccitt_false(data) == _bitwise_crc(data)
+def test_crc_equals_the_documented_bitwise_reference(data):
+    assert crc32(data) == _bitwise_crc32(data)
+
+
+# Cheshire and Baker's COBS, the examples as catalogued (e.g. on Wikipedia's COBS page).
+COBS_VECTORS = [
+    ("00", "01 01"),
+    ("00 00", "01 01 01"),
+    ("00 11 00", "01 02 11 01"),
+    ("11 22 00 33", "03 11 22 02 33"),
+    ("11 22 33 44", "05 11 22 33 44"),
+    ("11 00 00 00", "02 11 01 01 01"),
+    ("", "01"),
+]
+
+
+@pytest.mark.parametrize("raw,stuffed", COBS_VECTORS)
+def test_cobs_vectors(raw, stuffed):
+    assert cobs_encode(bytes.fromhex(raw)) == bytes.fromhex(stuffed)
+    assert cobs_decode(bytes.fromhex(stuffed)) == bytes.fromhex(raw)
+
+
+def test_cobs_long_runs():
+    run = bytes(range(1, 255))  # 254 non-zero bytes
+    assert cobs_encode(run) == b"\xff" + run
+    assert cobs_encode(b"\x00" + run) == b"\x01\xff" + run
+    assert cobs_encode(run + b"\xff") == b"\xff" + run + b"\x02\xff"
+    assert cobs_encode(run + b"\x00") == b"\xff" + run + b"\x01\x01"
+    with pytest.raises(ProtocolError):
+        cobs_decode(b"\x05\x11\x22")  # code runs past the end
+    with pytest.raises(ProtocolError):
+        cobs_decode(b"\x03\x11\x00")  # a zero inside a block
+
+
+@given(st.binary(max_size=600))
+def test_cobs_round_trip_without_zeros(data):
+    stuffed = cobs_encode(data)
+    assert 0 not in stuffed
+    assert len(stuffed) == len(data) + 1 + len(data) // 254
+    assert cobs_decode(stuffed) == data
 
 
 @given(frames)
-def test_round_trip_and_zero_residue(frame):
+def test_round_trip_and_crc_residue(frame):
     wire = encode(frame)
-    assert wire[:2] == SYNC
+    assert wire[0] == 0 and wire[-1] == 0 and 0 not in wire[1:-1]
     assert len(wire) == (COMMAND_FRAME_SIZE if isinstance(frame, CommandFrame) else TELEMETRY_FRAME_SIZE)
     assert decode_frame(wire) == frame
-    assert crc16_ccitt_false(wire[2:]) == 0  # CRC sent MSB first: residue 0
+    # CRC-32 sent little-endian: the CRC over the whole packet is the fixed residue.
+    assert crc32(_packet(wire)) == 0x2144DF1C
     dec = Decoder()
     assert dec.feed(wire, 0.0) == [frame]
 
 
 def test_command_byte_layout():
     wire = encode(CommandFrame(seq=0x0102, pwm_left=1600, pwm_right=1400, arm=True))
-    assert wire[2] == 1 and wire[3] == MSG_COMMAND
-    assert struct.unpack_from("<H", wire, 4)[0] == 0x0102
-    assert wire[6] == 5
-    assert struct.unpack_from("<HHB", wire, 7) == (1600, 1400, 1)
-    assert struct.unpack_from(">H", wire, 12)[0] == crc16_ccitt_false(wire[2:12])
+    pkt = _packet(wire)
+    assert len(pkt) == 14
+    assert pkt[0] == 2 and pkt[1] == MSG_COMMAND
+    assert struct.unpack_from("<H", pkt, 2)[0] == 0x0102
+    assert pkt[4] == 5
+    assert struct.unpack_from("<HHB", pkt, 5) == (1600, 1400, 1)
+    assert struct.unpack_from("<I", pkt, 10)[0] == crc32(pkt[:10])
 
 
 def _doc_examples():
@@ -85,8 +145,9 @@ def _doc_examples():
 
 def test_doc_worked_examples_match_the_encoder():
     ex = _doc_examples()
-    assert set(ex) == {"command", "command_disarmed", "telemetry"}
+    assert set(ex) == {"command", "command_packet", "command_disarmed", "telemetry"}
     assert ex["command"] == encode(CommandFrame(0x0102, 1600, 1400, True))
+    assert ex["command_packet"] == _packet(ex["command"])
     assert ex["command_disarmed"] == encode(CommandFrame(0x0103, 1500, 1500, False))
     assert ex["telemetry"] == encode(TelemetryFrame(seq=0x0A0B, echo_seq=0x0102, pwm_left=1600, pwm_right=1400,
                                                     faults=0, watchdog_trips=1, rx_errors=0, uptime_ms=123456,
@@ -104,23 +165,33 @@ def test_encode_rejects_out_of_range(frame):
 
 def test_decode_frame_rejects():
     good = encode(CommandFrame(1, 1500, 1500, False))
-    for bad in (good[:-1], good + b"\x00", b"\x00" + good[1:], good[:-1] + bytes([good[-1] ^ 1]),
-                encode(CommandFrame(1, 1500, 1500, False), version=2)):
+    assert decode_frame(good) == CommandFrame(1, 1500, 1500, False)
+    for bad in (good[:-1], good[1:], good + b"\x00", good[:5] + good[6:], good[:-2] + bytes([good[-2] ^ 1, 0]),
+                encode(CommandFrame(1, 1500, 1500, False), version=1), b"\x00\x00"):
         with pytest.raises(ProtocolError):
             decode_frame(bad)
+
+
+def test_issue_reproduction_a_lost_byte_cannot_splice_a_disarm_into_an_arm():
+    # Issue 21: with CRC-16 and sync-word hunting this decoded as an ARM frame never sent.
+    a = encode(CommandFrame(45626, 1172, 1617, False))
+    b = encode(CommandFrame(15659, 1683, 1833, True))
+    dec = Decoder()
+    assert dec.feed(a[:11] + a[12:] + b, 0.0) == [decode_frame(b)]
+    assert dec.stats.rx_errors == 1 and dec.stats.frames == 1
 
 
 def test_decoder_resyncs_after_garbage_and_partial_frames():
     a = encode(TelemetryFrame(1, 1, 1500, 1500, 3, 0, 0, 1000, 0))
     b = encode(TelemetryFrame(2, 1, 1600, 1400, 0, 0, 0, 1020, 0))
-    stream = b"\x00\xff\xa5garbage" + a[:9] + b + b"\xa5\x5a\x01" + a
+    stream = b"\x00\xff\xa5garbage" + a[:9] + b + b"\x02\x81\x01" + a
     dec = Decoder()
     got = dec.feed(stream, 0.0)
     assert got == [decode_frame(b), decode_frame(a)]
     s = dec.stats
     assert s.frames == 2
-    assert s.resyncs >= 2
-    assert s.crc_errors + s.length_errors >= 1
+    assert s.framing_errors + s.length_errors == 3  # the garbage, the torn a, the 3 stray bytes
+    assert s.gaps == 1  # seq 2, then 1: the sender went backwards
     assert dec.pending == 0
 
 
@@ -132,13 +203,14 @@ def test_decoder_byte_by_byte_equals_one_chunk():
     for i in range(len(stream)):
         out += dec.feed(stream[i:i + 1], i * 1e-4)
     assert out == [decode_frame(w) for w in wires]
+    assert dec.stats.rx_errors == 4  # each "junk" is a block of its own
 
 
 def test_decoder_inter_byte_timeout_drops_partial_frame():
     a = encode(TelemetryFrame(1, 1, 1500, 1500, 0, 0, 0, 0, 0))
     dec = Decoder(interbyte_timeout=0.05)
     assert dec.feed(a[:10], 0.0) == []
-    assert dec.pending == 10
+    assert dec.pending == 9  # the leading delimiter is not kept
     # The rest arrives 80 ms later: the torn frame is dropped, a following whole frame is kept.
     got = dec.feed(a[10:] + a, 0.08)
     assert got == [decode_frame(a)]
@@ -146,7 +218,7 @@ def test_decoder_inter_byte_timeout_drops_partial_frame():
     # poll() applies the timeout without new bytes
     dec.feed(a[:5], 1.0)
     dec.poll(1.01)
-    assert dec.pending == 5
+    assert dec.pending == 4
     dec.poll(1.2)
     assert dec.pending == 0 and dec.stats.timeouts == 2
     # A slow but steady stream (gaps below the timeout) is not dropped.
@@ -158,27 +230,67 @@ def test_decoder_inter_byte_timeout_drops_partial_frame():
 
 
 def test_decoder_rejects_bad_length_version_crc_and_filters_types():
-    good = encode(TelemetryFrame(1, 1, 1500, 1500, 0, 0, 0, 0, 0))
-    wrong_len = bytearray(good)
-    wrong_len[6] = 17
-    too_long = bytearray(good)
-    too_long[6] = 200
-    v2 = encode(TelemetryFrame(1, 1, 1500, 1500, 0, 0, 0, 0, 0), version=2)
-    bad_crc = bytearray(good)
+    tel = TelemetryFrame(1, 1, 1500, 1500, 0, 0, 0, 0, 0)
+    good = encode(tel)
+    pkt = _packet(good)
+    wrong_len = bytearray(pkt)
+    wrong_len[4] = 17
+    too_long = bytearray(pkt)
+    too_long[4] = 200
+    v1 = encode(tel, version=1)
+    bad_crc = bytearray(pkt)
     bad_crc[-1] ^= 0xFF
     cmd = encode(CommandFrame(5, 1500, 1500, True))
-    # An unknown message type with a good CRC is skipped without a resync.
-    body = bytes([1, 0x42, 0, 0, 3, 9, 9, 9])
-    unknown = SYNC + body + struct.pack(">H", crc16_ccitt_false(body))
+    # An intact telemetry packet with a command-sized payload: the type's size decides.
+    wrong_size = _wire(_with_crc(bytes([2, MSG_TELEMETRY, 0, 0, 5, 1, 2, 3, 4, 5])))
+    # An unknown message type with a good CRC is skipped without an error.
+    unknown = _wire(_with_crc(bytes([2, 0x42, 0, 0, 3, 9, 9, 9])))
+    overrun = b"\x01" * (MAX_BLOCK + 40)
+    bad_cobs = b"\x00\x09\x01\x02\x00"
     dec = Decoder(accept=(MSG_TELEMETRY,))
-    got = dec.feed(bytes(wrong_len) + bytes(too_long) + v2 + bytes(bad_crc) + cmd + unknown + good, 0.0)
-    assert got == [decode_frame(good)]
+    got = dec.feed(_wire(bytes(wrong_len)) + _wire(bytes(too_long)) + v1 + _wire(bytes(bad_crc)) + cmd
+                   + wrong_size + unknown + overrun + good + bad_cobs, 0.0)
+    assert got == [tel]
     s = dec.stats
-    assert s.length_errors == 2 and s.version_errors == 1 and s.crc_errors == 1
+    assert s.length_errors == 3 and s.version_errors == 1 and s.crc_errors == 1
+    assert s.overruns == 1 and s.framing_errors == 1
     assert s.unexpected_types == 1 and s.unknown_types == 1
-    assert s.rx_errors == 4
+    assert s.rx_errors == 7
+    # An overrun fed in small pieces: dropped up to the next delimiter, the frame after it kept.
+    dec = Decoder()
+    stream = b"\x01" * 300 + good
+    out = []
+    for i in range(0, len(stream), 7):
+        out += dec.feed(stream[i:i + 7], 0.0)
+    assert out == [tel] and dec.stats.overruns == 1 and dec.stats.rx_errors == 1
+    assert dec.stats.bytes_discarded == 300
     with pytest.raises(ProtocolError):
         Decoder(interbyte_timeout=0.0)
+
+
+def test_duplicates_are_dropped_and_gaps_counted_per_type():
+    dec = Decoder()
+
+    def cmd(seq):
+        return encode(CommandFrame(seq, 1500, 1500, False))
+
+    def tel(seq):
+        return encode(TelemetryFrame(seq, 0, 1500, 1500, 0, 0, 0, 0, 0))
+
+    got = dec.feed(cmd(5) + cmd(5) + tel(5) + cmd(6) + tel(6) + cmd(9) + cmd(0xFFFF) + cmd(0) + cmd(0) + cmd(2),
+                   0.0)
+    assert [(type(f).__name__, f.seq) for f in got] == [
+        ("CommandFrame", 5), ("TelemetryFrame", 5), ("CommandFrame", 6), ("TelemetryFrame", 6),
+        ("CommandFrame", 9), ("CommandFrame", 0xFFFF), ("CommandFrame", 0), ("CommandFrame", 2)]
+    s = dec.stats
+    assert s.duplicates == 2
+    # 6 -> 9 misses two; 9 -> 65535 is a jump backwards (a restarted sender): a gap, nothing
+    # missed; 65535 -> 0 is the wrap, no gap; 0 -> 2 misses one.
+    assert s.gaps == 3 and s.frames_missed == 3
+    # reset() (a reconnect) forgets the last numbers: the same one is no duplicate.
+    dec.reset()
+    assert dec.feed(cmd(2), 0.0) == [CommandFrame(2, 1500, 1500, False)]
+    assert s.duplicates == 2
 
 
 @settings(max_examples=300, deadline=None)
@@ -188,10 +300,11 @@ def test_random_bytes_are_never_accepted(data):
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.binary(max_size=40), max_size=20))
-def test_random_chunks_with_sync_words_are_never_accepted(chunks):
-    # Salt the noise with sync words and plausible headers so candidates reach the CRC check.
-    data = b"".join(SYNC + b"\x01\x81" + c for c in chunks)
+@given(st.lists(st.tuples(st.sampled_from([MSG_COMMAND, MSG_TELEMETRY]), st.binary(min_size=4, max_size=40)),
+                max_size=20))
+def test_plausible_packets_with_a_wrong_crc_are_never_accepted(packets):
+    # Right version, type and length byte, random payload and CRC: only the CRC-32 stands in the way.
+    data = b"".join(_wire(bytes([2, t, 0, 0, len(body) - 4]) + body) for t, body in packets)
     assert Decoder().feed(data, 0.0) == []
 
 
@@ -201,16 +314,36 @@ def _flipped(wire: bytes, bit: int) -> bytes:
     return bytes(out)
 
 
-@pytest.mark.parametrize("frame", [
+DAMAGE_FRAMES = [
     CommandFrame(0x0102, 1600, 1400, True), CommandFrame(0, 1500, 1500, False),
     TelemetryFrame(0x0A0B, 0x0102, 1600, 1400, 0, 1, 0, 123456, 12000),
-    # payload bytes that look like a sync word: A5 5A inside the frame
-    CommandFrame(0x5AA5, 0x5AA5, 0xA55A, True),
-])
+    # zeros and 0xFF in the packet: COBS code bytes all over the frame
+    CommandFrame(0x0000, 0, 0xFF00, False), TelemetryFrame(0, 0, 0, 0, 0, 0, 0, 0, 0),
+]
+
+
+@pytest.mark.parametrize("frame", DAMAGE_FRAMES)
 def test_every_single_bit_flip_is_rejected(frame):
     wire = encode(frame)
     for bit in range(len(wire) * 8):
         assert Decoder().feed(_flipped(wire, bit), 0.0) == [], bit
+
+
+@pytest.mark.parametrize("frame", DAMAGE_FRAMES)
+def test_every_single_byte_damage_costs_only_the_frame_it_hits(frame):
+    # Between a good frame before and after: every lost byte, every inserted byte value at
+    # every place, every flipped bit. Only frames that were sent come out, in order, and
+    # the neighbours always do; the hit frame only if the damage left it intact.
+    before = encode(CommandFrame(0x4242, 1500, 1500, False))
+    after = encode(CommandFrame(0x4244, 1900, 1900, True))
+    wire = encode(frame)
+    damaged = [wire[:i] + wire[i + 1:] for i in range(len(wire))]
+    damaged += [wire[:i] + bytes([v]) + wire[i:] for i in range(len(wire) + 1) for v in (0x00, 0x01, 0xFF, wire[i - 1])]
+    damaged += [_flipped(wire, bit) for bit in range(len(wire) * 8)]
+    for d in damaged:
+        got = Decoder().feed(before + d + after, 0.0)
+        sent = [decode_frame(before), frame, decode_frame(after)]
+        assert got in (sent, [sent[0], sent[2]]), (d.hex(), got)
 
 
 @settings(max_examples=200, deadline=None)

@@ -22,7 +22,9 @@ from usv_docking.stm32.protocol import (
     ProtocolError,
     Stm32Error,
     TelemetryFrame,
-    crc16_ccitt_false,
+    cobs_decode,
+    cobs_encode,
+    crc32,
     decode_frame,
     encode,
 )
@@ -42,7 +44,9 @@ __all__ = [
     "ProtocolError",
     "Stm32Error",
     "TelemetryFrame",
-    "crc16_ccitt_false",
+    "cobs_decode",
+    "cobs_encode",
+    "crc32",
     "decode_frame",
     "encode",
 ]

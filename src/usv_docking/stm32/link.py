@@ -11,6 +11,10 @@ Rules:
   MCU has echoed a command sent on this connection, and again whenever the
   newest telemetry is older than ``max_age``. Bytes that were waiting in the
   port when it opened are flushed, so stale telemetry cannot pass as fresh.
+* Only intact telemetry counts: the decoder drops damaged frames whole and
+  drops a repeat of the last sequence number (``stats.duplicates``), so a
+  repeated frame cannot keep telemetry fresh; skipped numbers are counted in
+  ``stats.gaps`` and ``stats.frames_missed``.
 * Time is passed in (``now`` [s]) or read from an injected ``clock``
   (default :func:`time.monotonic`); every ``now`` must come from that one
   clock. The serial link runs on wall time even in simulation: use the
@@ -39,12 +43,17 @@ from usv_docking.stm32.protocol import (
     MSG_TELEMETRY,
     CommandFrame,
     Decoder,
+    ProtocolError,
     Stm32Error,
     TelemetryFrame,
     encode,
 )
 
 __all__ = ["LinkError", "LinkState", "LinkStats", "SerialLink", "open_serial"]
+
+#: The decoder counters that :attr:`SerialLink.stats` folds in, by the same names.
+_DECODER_COUNTERS = ("framing_errors", "length_errors", "crc_errors", "version_errors", "overruns", "timeouts",
+                     "duplicates", "gaps", "frames_missed")
 
 
 class LinkError(Stm32Error):
@@ -64,8 +73,10 @@ class LinkStats:
 
     Attributes:
         frames_sent: command frames written.
-        frames_received: telemetry frames decoded.
-        crc_errors, resyncs, timeouts, length_errors, version_errors: from the decoder.
+        frames_received: telemetry frames decoded (duplicates not included).
+        framing_errors, length_errors, crc_errors, version_errors, overruns,
+        timeouts: bad or torn frames, from the decoder.
+        duplicates, gaps, frames_missed: telemetry sequence numbers, from the decoder.
         opens: successful opens, first one included.
         reconnects: successful opens after a disconnect.
         open_failures: failed open attempts.
@@ -76,11 +87,15 @@ class LinkStats:
 
     frames_sent: int = 0
     frames_received: int = 0
-    crc_errors: int = 0
-    resyncs: int = 0
-    timeouts: int = 0
+    framing_errors: int = 0
     length_errors: int = 0
+    crc_errors: int = 0
     version_errors: int = 0
+    overruns: int = 0
+    timeouts: int = 0
+    duplicates: int = 0
+    gaps: int = 0
+    frames_missed: int = 0
     opens: int = 0
     reconnects: int = 0
     open_failures: int = 0
@@ -161,8 +176,8 @@ class SerialLink:
         """A snapshot of the counters (decoder counters folded in)."""
         s = self._stats
         d = self._decoder.stats
-        s.crc_errors, s.resyncs, s.timeouts = d.crc_errors, d.resyncs, d.timeouts
-        s.length_errors, s.version_errors = d.length_errors, d.version_errors
+        for name in _DECODER_COUNTERS:
+            setattr(s, name, getattr(d, name))
         return LinkStats(**s.__dict__)
 
     @property
@@ -262,12 +277,17 @@ class SerialLink:
 
         Port errors disconnect (see the module rules) and return None.
         Raises :class:`~usv_docking.stm32.protocol.ProtocolError` only for
-        setpoints that do not fit uint16 (a caller bug, not a link fault).
+        setpoints that are not finite numbers or do not fit uint16 (a caller
+        bug, not a link fault), before anything else happens.
         """
+        try:
+            left, right = int(pwm_left), int(pwm_right)
+        except (TypeError, ValueError, OverflowError) as e:  # NaN: ValueError, inf: OverflowError
+            raise ProtocolError("PWM setpoints must be finite numbers, got %r, %r" % (pwm_left, pwm_right)) from e
+        seq = self._seq
+        data = encode(CommandFrame(seq, left, right, bool(arm)))
         now = self._now(now)
         self._maybe_reconnect(now)
-        seq = self._seq
-        data = encode(CommandFrame(seq, int(pwm_left), int(pwm_right), bool(arm)))
         if not self.connected:
             return None
         try:

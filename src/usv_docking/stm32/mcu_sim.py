@@ -14,7 +14,9 @@ Two layers:
   ``telemetry_period`` besides, and reports the applied PWM through
   :attr:`McuSim.applied_pwm` and an ``on_pwm`` callback (what the simulator
   node uses to drive its thrusters). :meth:`McuSim.start` runs it in a
-  background thread.
+  background thread. Damaged commands are counted in the telemetry's
+  ``rx_errors``; repeated ones (same ``seq`` as the last) are dropped
+  unanswered and counted in :attr:`McuSim.decoder_stats` ``.duplicates``.
 
 Device path: each pty gets a new ``/dev/pts/N``, so a stable path is needed
 for reconnects. Give ``link_path`` (e.g. ``/tmp/usv_docking/stm32``) and the
@@ -108,6 +110,14 @@ class McuLogic:
        ``watchdog_trips`` counts up once per trip. Only a new armed frame
        brings thrust back. Invalid frames never feed the watchdog.
     4. Supply below ``undervoltage_mv`` forces neutral while it lasts.
+
+    "Valid" means what :class:`~usv_docking.stm32.protocol.Decoder` returns:
+    a frame that passed every check (COBS, length, CRC-32, version) and is
+    not a repeat of the last sequence number. :meth:`on_command` takes only
+    such frames, so ARM can come from an intact frame alone; a damaged or
+    repeated one is dropped before it reaches this class (damaged ones are
+    counted through :meth:`on_rx_errors`, repeats in the decoder's
+    ``duplicates``).
     """
 
     def __init__(self, config: McuConfig, now: float):

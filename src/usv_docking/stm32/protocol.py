@@ -1,37 +1,51 @@
 """Binary framing between the host (NUC) and the STM32 thruster board; docs/protocol.md is the spec.
 
-Frame (all multi-byte fields little-endian except the CRC, which is sent
-most significant byte first)::
+A frame is a *packet* (all multi-byte fields little-endian)::
 
     offset  size  field
-    0       2     sync         0xA5 0x5A
-    2       1     version      PROTOCOL_VERSION (1)
-    3       1     msg_type     0x01 command (host->MCU), 0x81 telemetry (MCU->host)
-    4       2     seq          uint16 LE, sender's frame counter, wraps
-    6       1     length       payload length N [bytes]
-    7       N     payload
-    7+N     2     crc          CRC-16/CCITT-FALSE over bytes 2 .. 6+N, big-endian
+    0       1     version      PROTOCOL_VERSION (2)
+    1       1     msg_type     0x01 command (host->MCU), 0x81 telemetry (MCU->host)
+    2       2     seq          uint16 LE, sender's frame counter, +1 per frame, wraps
+    4       1     length       payload length N [bytes]
+    5       N     payload
+    5+N     4     crc          CRC-32 (ISO-HDLC, zlib.crc32) over bytes 0 .. 4+N, uint32 LE
 
-The CRC leaves out the sync bytes and covers everything else up to the CRC.
-Sent MSB first, running the same CRC over bytes 2 .. 8+N (CRC included)
-gives 0, which firmware may use instead of a compare.
+COBS-stuffed (no 0x00 left in it) and sent between two 0x00 delimiters::
 
-:class:`Decoder` is the receiving half: a byte stream in, whole frames out,
-resynchronising on garbage and dropping partial frames after an inter-byte
-timeout. Time is passed in. No rospy, no pyserial here.
+    0x00  COBS(packet)  0x00
+
+A 0x00 on the wire can only be a delimiter, so a receiver cuts the stream
+into blocks at every 0x00 and judges each block alone: a lost, inserted or
+flipped byte spoils only the block it falls in, and the next delimiter puts
+the receiver back in step. Two frames can never be spliced into one: a block
+is accepted only if it unstuffs to exactly one packet whose length byte, type
+size and CRC-32 all agree.
+
+Rules of the receiver (:class:`Decoder`):
+
+* A block is acted on only if every check passes; otherwise it is counted and
+  dropped whole. Nothing in a damaged block, ARM included, reaches the caller.
+* One frame per known type has a fixed size (14 and 27 packet bytes), and no
+  sum or difference of them is within one byte of another, so one lost or
+  inserted byte fails the length check without relying on the CRC.
+* A frame with the same ``seq`` as the last one accepted of its type is a
+  duplicate and is dropped; a jump is counted as a gap.
+
+Time is passed in. No rospy, no pyserial here.
 """
 
 from __future__ import annotations
 
 import math
 import struct
+import zlib
 from dataclasses import dataclass
 from typing import Dict, FrozenSet, Iterable, List, Optional, Tuple, Union
 
 __all__ = [
     "Stm32Error",
     "ProtocolError",
-    "SYNC",
+    "DELIMITER",
     "PROTOCOL_VERSION",
     "SUPPORTED_VERSIONS",
     "MSG_COMMAND",
@@ -39,6 +53,9 @@ __all__ = [
     "HEADER_SIZE",
     "CRC_SIZE",
     "MAX_PAYLOAD",
+    "MAX_PACKET",
+    "MAX_BLOCK",
+    "PAYLOAD_SIZES",
     "COMMAND_FRAME_SIZE",
     "TELEMETRY_FRAME_SIZE",
     "FLAG_ARM",
@@ -48,7 +65,9 @@ __all__ = [
     "FAULT_PWM_CLAMPED",
     "FAULT_RX_ERROR",
     "FAULT_NAMES",
-    "crc16_ccitt_false",
+    "crc32",
+    "cobs_encode",
+    "cobs_decode",
     "CommandFrame",
     "TelemetryFrame",
     "Frame",
@@ -64,29 +83,35 @@ class Stm32Error(Exception):
 
 
 class ProtocolError(Stm32Error, ValueError):
-    """A frame that cannot be encoded (field out of range) or decoded (bad sync/length/version/CRC)."""
+    """A frame that cannot be encoded (field out of range) or decoded (bad COBS/length/CRC/version)."""
 
 
-SYNC = b"\xa5\x5a"
-PROTOCOL_VERSION = 1
-SUPPORTED_VERSIONS: FrozenSet[int] = frozenset({1})
+#: The frame delimiter; COBS guarantees it occurs nowhere inside a frame.
+DELIMITER = b"\x00"
+PROTOCOL_VERSION = 2
+SUPPORTED_VERSIONS: FrozenSet[int] = frozenset({2})
 
 MSG_COMMAND = 0x01
 MSG_TELEMETRY = 0x81
 
-_HEADER = struct.Struct("<2sBBHB")  # sync, version, msg_type, seq, length
-HEADER_SIZE = _HEADER.size  # 7
-CRC_SIZE = 2
+_HEADER = struct.Struct("<BBHB")  # version, msg_type, seq, length
+HEADER_SIZE = _HEADER.size  # 5
+_CRC = struct.Struct("<I")
+CRC_SIZE = _CRC.size  # 4
 #: Longest payload any version may carry; a longer length byte is a bad length.
 MAX_PAYLOAD = 64
+#: Longest packet (before stuffing) and longest stuffed block any version may send [bytes].
+MAX_PACKET = HEADER_SIZE + MAX_PAYLOAD + CRC_SIZE  # 73
+MAX_BLOCK = MAX_PACKET + 1  # COBS adds one byte per started 254 bytes: 74
 
 _COMMAND = struct.Struct("<HHB")  # pwm_left us, pwm_right us, flags
 _TELEMETRY = struct.Struct("<HHHHHHIH")  # echo_seq, pwm_left, pwm_right, faults, wd_trips, rx_errors, uptime_ms, supply_mv
 
-#: Payload length of each message type in version 1.
+#: Payload length of each message type in version 2.
 PAYLOAD_SIZES: Dict[int, int] = {MSG_COMMAND: _COMMAND.size, MSG_TELEMETRY: _TELEMETRY.size}
-COMMAND_FRAME_SIZE = HEADER_SIZE + _COMMAND.size + CRC_SIZE  # 14
-TELEMETRY_FRAME_SIZE = HEADER_SIZE + _TELEMETRY.size + CRC_SIZE  # 27
+#: Wire bytes of one frame, both delimiters included: 1 + (5 + N + 4 + 1) + 1.
+COMMAND_FRAME_SIZE = HEADER_SIZE + _COMMAND.size + CRC_SIZE + 3  # 17
+TELEMETRY_FRAME_SIZE = HEADER_SIZE + _TELEMETRY.size + CRC_SIZE + 3  # 30
 
 #: Command flags bit 0: thrust allowed. 0 means "neutral, disarmed". Bits 1-7 reserved (send 0).
 FLAG_ARM = 0x01
@@ -95,7 +120,7 @@ FAULT_LINK_TIMEOUT = 1 << 0  #: no valid command for the watchdog period (also a
 FAULT_NOT_ARMED = 1 << 1  #: last valid command had arm = 0, or none since boot/watchdog trip
 FAULT_UNDERVOLTAGE = 1 << 2  #: supply below the undervoltage threshold: outputs neutral
 FAULT_PWM_CLAMPED = 1 << 3  #: the last setpoint was outside the MCU's own hard PWM limits and was clamped
-FAULT_RX_ERROR = 1 << 4  #: at least one bad frame (CRC/length/version) since the previous telemetry
+FAULT_RX_ERROR = 1 << 4  #: at least one bad frame (COBS/length/CRC/version) since the previous telemetry
 
 FAULT_NAMES: Dict[int, str] = {
     FAULT_LINK_TIMEOUT: "link_timeout",
@@ -105,29 +130,56 @@ FAULT_NAMES: Dict[int, str] = {
     FAULT_RX_ERROR: "rx_error",
 }
 
-
-def _make_crc_table() -> Tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
-        table.append(crc & 0xFFFF)
-    return tuple(table)
+_BytesLike = Union[bytes, bytearray, memoryview]
 
 
-_CRC_TABLE = _make_crc_table()
+def crc32(data: _BytesLike, crc: int = 0) -> int:
+    """CRC-32/ISO-HDLC (zlib's, Ethernet's): poly 0x04C11DB7 reflected, init and xorout 0xFFFFFFFF.
 
-
-def crc16_ccitt_false(data: Union[bytes, bytearray, memoryview], crc: int = 0xFFFF) -> int:
-    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, xorout 0; check("123456789") = 0x29B1.
-
-    ``crc`` lets a caller continue a running CRC over several pieces.
+    check("123456789") = 0xCBF43926. ``crc`` continues a running CRC over
+    several pieces, as :func:`zlib.crc32` does.
     """
-    table = _CRC_TABLE
-    for b in bytes(data):
-        crc = ((crc << 8) & 0xFFFF) ^ table[((crc >> 8) ^ b) & 0xFF]
-    return crc
+    return zlib.crc32(data, crc) & 0xFFFFFFFF
+
+
+def cobs_encode(data: _BytesLike) -> bytes:
+    """Consistent Overhead Byte Stuffing: ``data`` with every 0x00 removed, one byte longer per started 254.
+
+    Standard COBS (Cheshire and Baker, 1999); the delimiters are not added here.
+    """
+    out = bytearray()
+    parts = bytes(data).split(b"\x00")
+    last = len(parts) - 1
+    for k, part in enumerate(parts):
+        while len(part) >= 0xFE:
+            out.append(0xFF)  # 254 data bytes, no zero implied
+            out += part[:0xFE]
+            part = part[0xFE:]
+            if not part and k == last:
+                return bytes(out)
+        out.append(len(part) + 1)
+        out += part
+    return bytes(out)
+
+
+def cobs_decode(block: _BytesLike) -> bytes:
+    """Undo :func:`cobs_encode`. Raises :class:`ProtocolError` on a zero byte or a code running past the end."""
+    block = bytes(block)
+    if 0 in block:
+        raise ProtocolError("COBS block contains a zero byte")
+    n = len(block)
+    out = bytearray()
+    i = 0
+    while i < n:
+        code = block[i]
+        j = i + code
+        if j > n:
+            raise ProtocolError("COBS code %d at offset %d runs past the end of a %d-byte block" % (code, i, n))
+        out += block[i + 1:j]
+        i = j
+        if code != 0xFF and i < n:
+            out.append(0)
+    return bytes(out)
 
 
 def _u16(name: str, value: int) -> int:
@@ -166,7 +218,7 @@ class CommandFrame:
 
     @classmethod
     def from_payload(cls, seq: int, payload: bytes) -> "CommandFrame":
-        """Parse a payload; reserved flag bits are ignored (forward compatible)."""
+        """Parse a payload that passed every frame check; reserved flag bits are ignored (forward compatible)."""
         left, right, flags = _COMMAND.unpack(payload)
         return cls(seq, left, right, bool(flags & FLAG_ARM))
 
@@ -228,47 +280,64 @@ class TelemetryFrame:
 Frame = Union[CommandFrame, TelemetryFrame]
 _FRAME_TYPES = {MSG_COMMAND: CommandFrame, MSG_TELEMETRY: TelemetryFrame}
 
+# The framing's safety argument (module docstring) needs the known packet sizes
+# at least 2 apart, and no two of them plus a lost delimiter (a+b+1) within one
+# byte of a third. A new message type must keep that; this fails at import if not.
+_PACKET_SIZES = sorted(HEADER_SIZE + n + CRC_SIZE for n in PAYLOAD_SIZES.values())
+assert all(b - a >= 2 for a, b in zip(_PACKET_SIZES, _PACKET_SIZES[1:]))
+assert all(abs(a + b + 1 - c) >= 2 for a in _PACKET_SIZES for b in _PACKET_SIZES for c in _PACKET_SIZES)
+
+
+def _packet(frame: Frame, version: int) -> bytes:
+    payload = frame.payload()
+    body = _HEADER.pack(version, frame.msg_type, _u16("seq", frame.seq), len(payload)) + payload
+    return body + _CRC.pack(crc32(body))
+
 
 def encode(frame: Frame, version: int = PROTOCOL_VERSION) -> bytes:
-    """The full wire bytes of a frame (sync .. CRC). Raises :class:`ProtocolError` on out-of-range fields."""
-    payload = frame.payload()
-    header = _HEADER.pack(SYNC, version, frame.msg_type, _u16("seq", frame.seq), len(payload))
-    crc = crc16_ccitt_false(header[2:] + payload)
-    return header + payload + struct.pack(">H", crc)
+    """The full wire bytes of a frame (0x00, stuffed packet, 0x00). Raises :class:`ProtocolError` on out-of-range fields."""
+    return b"\x00" + cobs_encode(_packet(frame, version)) + b"\x00"
 
 
-def decode_frame(data: bytes) -> Frame:
-    """Decode exactly one whole frame (strict: no leading/trailing bytes). Raises :class:`ProtocolError`."""
+def _check_packet(pkt: bytes) -> Optional[Tuple[str, str]]:
+    """(counter name, message) of what is wrong with an unstuffed packet, or None if it is a good frame.
+
+    A good frame of an unknown type gives None too; the caller skips it.
+    """
+    n = len(pkt)
+    if n < HEADER_SIZE + CRC_SIZE:
+        return "length_errors", "packet too short: %d bytes" % n
+    if n > MAX_PACKET:
+        return "length_errors", "packet too long: %d bytes > %d" % (n, MAX_PACKET)
+    length = pkt[4]
+    if length != n - HEADER_SIZE - CRC_SIZE:
+        return "length_errors", "length byte says payload %d, packet holds %d" % (length, n - HEADER_SIZE - CRC_SIZE)
+    (crc,) = _CRC.unpack_from(pkt, n - CRC_SIZE)
+    if crc32(pkt[:n - CRC_SIZE]) != crc:
+        return "crc_errors", "CRC mismatch"
+    # Past the CRC: the bytes are what some sender sent; now judge whether we understand it.
+    if pkt[0] not in SUPPORTED_VERSIONS:
+        return "version_errors", "unsupported protocol version %d" % pkt[0]
+    expected = PAYLOAD_SIZES.get(pkt[1])
+    if expected is not None and length != expected:
+        return "length_errors", "type 0x%02X needs payload %d, frame has %d" % (pkt[1], expected, length)
+    return None
+
+
+def decode_frame(data: _BytesLike) -> Frame:
+    """Decode exactly one whole frame as :func:`encode` writes it (both delimiters). Raises :class:`ProtocolError`."""
     data = bytes(data)
-    if len(data) < HEADER_SIZE + CRC_SIZE:
-        raise ProtocolError("frame too short: %d bytes" % len(data))
-    sync, version, msg_type, seq, length = _HEADER.unpack_from(data)
-    problem = _header_problem(sync, version, msg_type, length)
+    if len(data) < 3 or data[0] != 0 or data[-1] != 0:
+        raise ProtocolError("a frame starts and ends with a 0x00 delimiter")
+    pkt = cobs_decode(data[1:-1])  # raises on a zero inside
+    problem = _check_packet(pkt)
     if problem is not None:
         raise ProtocolError(problem[1])
-    if len(data) != HEADER_SIZE + length + CRC_SIZE:
-        raise ProtocolError("frame is %d bytes, header says %d" % (len(data), HEADER_SIZE + length + CRC_SIZE))
-    body_end = HEADER_SIZE + length
-    (crc,) = struct.unpack_from(">H", data, body_end)
-    if crc16_ccitt_false(data[2:body_end]) != crc:
-        raise ProtocolError("CRC mismatch")
-    if msg_type not in _FRAME_TYPES:
-        raise ProtocolError("unknown message type 0x%02X" % msg_type)
-    return _FRAME_TYPES[msg_type].from_payload(seq, data[HEADER_SIZE:body_end])
-
-
-def _header_problem(sync: bytes, version: int, msg_type: int, length: int) -> Optional[Tuple[str, str]]:
-    """(counter name, message) of what is wrong with a header, or None if it may be a frame."""
-    if sync != SYNC:
-        return "resyncs", "bad sync %r" % (sync,)
-    if version not in SUPPORTED_VERSIONS:
-        return "version_errors", "unsupported protocol version %d" % version
-    if length > MAX_PAYLOAD:
-        return "length_errors", "payload length %d > %d" % (length, MAX_PAYLOAD)
-    expected = PAYLOAD_SIZES.get(msg_type)
-    if expected is not None and length != expected:
-        return "length_errors", "type 0x%02X needs payload %d, header says %d" % (msg_type, expected, length)
-    return None
+    cls = _FRAME_TYPES.get(pkt[1])
+    if cls is None:
+        raise ProtocolError("unknown message type 0x%02X" % pkt[1])
+    seq = pkt[2] | (pkt[3] << 8)
+    return cls.from_payload(seq, pkt[HEADER_SIZE:len(pkt) - CRC_SIZE])
 
 
 @dataclass
@@ -277,50 +346,67 @@ class DecoderStats:
 
     Attributes:
         frames: frames decoded and returned.
-        crc_errors: candidate frames whose CRC did not match.
-        length_errors: headers with an impossible payload length.
-        version_errors: headers with an unsupported protocol version.
-        unknown_types: well-formed frames (CRC good) of a type this version does not know; skipped.
-        unexpected_types: well-formed frames of a known type this decoder does not accept; skipped.
-        resyncs: times the decoder lost sync and had to hunt for the next sync word.
-        timeouts: partial frames dropped after the inter-byte timeout.
+        framing_errors: blocks that are not valid COBS.
+        length_errors: packets too short, or whose length byte or type size does not match.
+        crc_errors: packets whose CRC-32 did not match.
+        version_errors: intact packets (CRC good) of an unsupported protocol version.
+        overruns: times bytes ran past the longest possible block without a
+            delimiter; the decoder then skips to the next delimiter.
+        unknown_types: intact frames of a type this version does not know; skipped.
+        unexpected_types: intact frames of a known type this decoder does not accept; skipped.
+        duplicates: intact frames dropped because their seq equals the last accepted one of their type.
+        gaps: accepted frames whose seq was not the previous one + 1 (frames lost, or the sender restarted).
+        frames_missed: sequence numbers skipped over by forward gaps (< 32768); backward jumps add nothing.
+        timeouts: partial blocks dropped after the inter-byte timeout.
         bytes_in: bytes fed.
-        bytes_discarded: bytes thrown away (garbage, rejected candidates, timed-out partials).
+        bytes_discarded: bytes thrown away (rejected blocks, overruns, timed-out partials); delimiters not counted.
     """
 
     frames: int = 0
-    crc_errors: int = 0
+    framing_errors: int = 0
     length_errors: int = 0
+    crc_errors: int = 0
     version_errors: int = 0
+    overruns: int = 0
     unknown_types: int = 0
     unexpected_types: int = 0
-    resyncs: int = 0
+    duplicates: int = 0
+    gaps: int = 0
+    frames_missed: int = 0
     timeouts: int = 0
     bytes_in: int = 0
     bytes_discarded: int = 0
 
     @property
     def rx_errors(self) -> int:
-        """Everything that was wrong on the wire: CRC, length and version errors."""
-        return self.crc_errors + self.length_errors + self.version_errors
+        """Everything that was wrong on the wire: framing, length, CRC and version errors and overruns."""
+        return self.framing_errors + self.length_errors + self.crc_errors + self.version_errors + self.overruns
 
 
 class Decoder:
     """Streaming frame decoder: ``feed(bytes, now)`` returns the whole frames found so far.
 
-    * Garbage before a sync word is skipped (one ``resyncs`` per hunt).
-    * A header with a bad version or length, or a candidate with a bad CRC,
-      is rejected and the search restarts one byte after its sync word, so a
-      valid frame hidden behind a false sync is still found.
-    * Bytes of a partial frame that sit longer than ``interbyte_timeout``
+    * The stream is cut at every 0x00 into blocks; each block is unstuffed and
+      checked alone (COBS, length, CRC-32, version, type size) and, on any
+      failure, counted and dropped whole. Empty blocks (two delimiters in a
+      row, as between two frames) are ignored.
+    * A block longer than :data:`MAX_BLOCK` is an overrun: its bytes and
+      everything up to the next delimiter are dropped.
+    * Of each accepted type, a frame with the same ``seq`` as the last one
+      accepted is dropped (``duplicates``); any other jump but +1 counts in
+      ``gaps``. :meth:`reset` forgets the last sequence numbers.
+    * Bytes of a partial block that sit longer than ``interbyte_timeout``
       [s] without the next byte are dropped (``timeouts``) before new bytes
-      are appended: a frame torn by a cable glitch cannot swallow the start of
-      the next one. :meth:`poll` applies the same rule without new bytes.
+      are appended, and the next byte starts a new block: a frame torn by a
+      sender's reset cannot swallow the start of the next one. :meth:`poll`
+      applies the same rule without new bytes.
+    * A fresh decoder (and one after :meth:`reset`) is in step: the first
+      bytes fed start a block.
 
     Args:
         interbyte_timeout: largest gap between two bytes of one frame [s].
         accept: message types to return (e.g. ``{MSG_TELEMETRY}`` on the
-            host); well-formed frames of other known types are counted in
+            host); intact frames of other known types are counted in
             ``unexpected_types`` and skipped. ``None`` accepts all known types.
     """
 
@@ -332,99 +418,115 @@ class Decoder:
         self.stats = DecoderStats()
         self._buf = bytearray()
         self._last_rx: Optional[float] = None
-        self._hunting = False
+        self._hunting = False  # after an overrun: drop bytes until the next delimiter
+        self._last_seq: Dict[int, int] = {}
 
     @property
     def pending(self) -> int:
-        """Bytes buffered (part of a frame not complete yet)."""
+        """Bytes buffered (part of a block not terminated yet)."""
         return len(self._buf)
 
     def reset(self) -> None:
-        """Drop buffered bytes (after a reconnect); counters are kept."""
+        """Drop buffered bytes and forget the last sequence numbers (after a reconnect); counters are kept."""
         self._buf.clear()
         self._last_rx = None
         self._hunting = False
+        self._last_seq.clear()
 
     def reset_stats(self) -> None:
         """Zero the counters."""
         self.stats = DecoderStats()
 
     def poll(self, now: float) -> None:
-        """Drop a partial frame whose bytes have waited longer than the inter-byte timeout."""
+        """Drop a partial block whose bytes have waited longer than the inter-byte timeout."""
         if not math.isfinite(now):
             raise ProtocolError("now is not finite: %r" % (now,))
-        if self._buf and self._last_rx is not None and now - self._last_rx > self.interbyte_timeout:
-            self.stats.timeouts += 1
-            self.stats.bytes_discarded += len(self._buf)
-            self._buf.clear()
+        if self._last_rx is not None and now - self._last_rx > self.interbyte_timeout:
+            if self._buf:
+                self.stats.timeouts += 1
+                self.stats.bytes_discarded += len(self._buf)
+                self._buf.clear()
+            # After a silence the next byte is most likely the start of a frame.
             self._hunting = False
 
-    def feed(self, data: Union[bytes, bytearray, memoryview], now: float) -> List[Frame]:
+    def feed(self, data: _BytesLike, now: float) -> List[Frame]:
         """Add received bytes (received at time ``now`` [s]) and return every frame completed by them."""
         self.poll(now)
-        if data:
-            self._buf += data
-            self._last_rx = now
-            self.stats.bytes_in += len(data)
         frames: List[Frame] = []
+        if not data:
+            return frames
+        data = bytes(data)
+        stats = self.stats
+        stats.bytes_in += len(data)
+        self._last_rx = now
+        start = 0
         while True:
-            frame, progressed = self._next()
-            if frame is not None:
-                frames.append(frame)
-            if not progressed:
+            end = data.find(0, start)
+            if end < 0:
+                self._append(data[start:])
                 return frames
+            if self._hunting:
+                stats.bytes_discarded += end - start
+                self._hunting = False
+            elif self._buf:
+                self._buf += data[start:end]
+                block = bytes(self._buf)
+                self._buf.clear()
+                self._block(block, frames)
+            elif end > start:
+                self._block(data[start:end], frames)
+            start = end + 1
 
-    def _discard(self, n: int) -> None:
-        if n <= 0:
+    def _append(self, tail: bytes) -> None:
+        """Keep the bytes of a block not terminated yet (or drop them while hunting)."""
+        if self._hunting:
+            self.stats.bytes_discarded += len(tail)
             return
-        del self._buf[:n]
-        self.stats.bytes_discarded += n
-        if not self._hunting:
-            self.stats.resyncs += 1
+        self._buf += tail
+        if len(self._buf) > MAX_BLOCK:
+            self.stats.overruns += 1
+            self.stats.bytes_discarded += len(self._buf)
+            self._buf.clear()
             self._hunting = True
 
-    def _next(self) -> Tuple[Optional[Frame], bool]:
-        """Try to take one frame off the buffer: (frame or None, whether anything changed)."""
-        buf = self._buf
-        if not buf:
-            return None, False
-        i = buf.find(SYNC)
-        if i < 0:
-            # Keep a trailing first sync byte: its partner may be in the next read.
-            keep = 1 if buf[-1] == SYNC[0] else 0
-            n = len(buf) - keep
-            self._discard(n)
-            return None, False
-        if i > 0:
-            self._discard(i)
-            return None, True
-        if len(buf) < HEADER_SIZE:
-            return None, False
-        sync, version, msg_type, seq, length = _HEADER.unpack_from(buf)
-        problem = _header_problem(bytes(sync), version, msg_type, length)
+    def _reject(self, counter: str, block: bytes) -> None:
+        setattr(self.stats, counter, getattr(self.stats, counter) + 1)
+        self.stats.bytes_discarded += len(block)
+
+    def _block(self, block: bytes, frames: List[Frame]) -> None:
+        """Judge one delimited, non-empty block; append the frame to ``frames`` if it is accepted."""
+        if len(block) > MAX_BLOCK:
+            self._reject("overruns", block)
+            return
+        try:
+            pkt = cobs_decode(block)
+        except ProtocolError:
+            self._reject("framing_errors", block)
+            return
+        problem = _check_packet(pkt)
         if problem is not None:
-            counter = problem[0]
-            setattr(self.stats, counter, getattr(self.stats, counter) + 1)
-            self._discard(1)
-            return None, True
-        total = HEADER_SIZE + length + CRC_SIZE
-        if len(buf) < total:
-            return None, False
-        body_end = HEADER_SIZE + length
-        crc = (buf[body_end] << 8) | buf[body_end + 1]
-        if crc16_ccitt_false(bytes(buf[2:body_end])) != crc:
-            self.stats.crc_errors += 1
-            self._discard(1)
-            return None, True
-        payload = bytes(buf[HEADER_SIZE:body_end])
-        del buf[:total]
-        self._hunting = False
+            self._reject(problem[0], block)
+            return
+        stats = self.stats
+        msg_type = pkt[1]
         cls = _FRAME_TYPES.get(msg_type)
         if cls is None:
-            self.stats.unknown_types += 1
-            return None, True
+            stats.unknown_types += 1
+            return
         if self.accept is not None and msg_type not in self.accept:
-            self.stats.unexpected_types += 1
-            return None, True
-        self.stats.frames += 1
-        return cls.from_payload(seq, payload), True
+            stats.unexpected_types += 1
+            return
+        seq = pkt[2] | (pkt[3] << 8)
+        last = self._last_seq.get(msg_type)
+        if last is not None:
+            step = (seq - last) & 0xFFFF
+            if step == 0:
+                stats.duplicates += 1
+                return
+            if step != 1:
+                stats.gaps += 1
+                if step < 0x8000:
+                    stats.frames_missed += step - 1
+        self._last_seq[msg_type] = seq
+        stats.frames += 1
+        frames.append(cls.from_payload(seq, pkt[HEADER_SIZE:len(pkt) - CRC_SIZE]))
