@@ -200,3 +200,123 @@ def test_bf16_rollout_stays_close_to_fp32(saved):
     b = Estimator.load(path, precision="bf16", mc_samples=0).predict(img)
     # within 5 % of a label standard deviation (bf16 keeps 8 mantissa bits)
     assert np.all(np.abs(np.subtract(a[:3], b[:3])) <= 0.05 * np.asarray(STATS.std))
+
+
+# ---------------------------------------------------------------- crafted and damaged files (issue 21)
+
+
+class _NotPlainData:
+    """A class a weights-only load must refuse to unpickle."""
+
+
+def _flip_first_weight(ck):
+    w = ck["model_state"]["classifier.6.weight"]
+    w.view(-1)[0] = w.view(-1)[0] + 0.5
+
+
+@pytest.mark.parametrize(
+    "change, words",
+    [
+        (lambda ck: ck["arch"]["kwargs"].update(hidden=-1), "hidden must be an integer in"),
+        (lambda ck: ck["arch"]["kwargs"].update(hidden=10 ** 7), "hidden must be an integer in"),
+        (lambda ck: ck["arch"]["kwargs"].update(hidden=32.0), "hidden must be an integer in"),
+        (lambda ck: ck["arch"]["kwargs"].update(widths=[8, -8, 16, 16, 32]), "widths must be a list"),
+        (lambda ck: ck["arch"]["kwargs"].update(widths="wide"), "widths must be a list"),
+        (lambda ck: ck["arch"]["kwargs"].update(pool=0), "pool must be"),
+        (lambda ck: ck["arch"]["kwargs"].update(blocks=10 ** 6), "blocks must be"),
+        (lambda ck: ck["arch"]["kwargs"].update(dropout=float("nan")), "dropout must be"),
+        (lambda ck: ck["arch"]["kwargs"].update(colour=True), "does not take argument"),
+        (lambda ck: ck["arch"]["kwargs"].update(in_channels=3), "feeds 1"),
+        (lambda ck: ck["arch"].update(name="vgg19", kwargs={"hidden": 16384}), "parameters, more than"),
+        (lambda ck: ck["model_state"].update({"classifier.6.weight": [0.0] * 96}), "not tensors"),
+        (lambda ck: ck["model_state"].update({7: torch.zeros(1)}), "non-text keys"),
+        (lambda ck: ck["model_state"].update({"classifier.6.bias": torch.zeros(3, dtype=torch.complex64)}),
+         "not dense float"),
+        (lambda ck: ck.update(model_state=[1, 2]), "not a state_dict"),
+        (lambda ck: ck["uncertainty"].update(samples="many"), "samples must be"),
+        (lambda ck: ck["uncertainty"].update(samples=10 ** 9), "samples must be"),
+        (lambda ck: ck["uncertainty"].update(samples=True), "samples must be"),
+        (lambda ck: ck["uncertainty"].update(cov_scale=float("inf")), "cov_scale must be"),
+        (lambda ck: ck["uncertainty"].update(min_var=[1e-6]), "min_var must be"),
+        (lambda ck: ck["uncertainty"].update(method="ensemble"), "method"),
+        (lambda ck: ck.update(uncertainty=[16]), "uncertainty must be a mapping"),
+        (lambda ck: ck.update(preprocess=dict(PARAMS.to_dict(), size=4096)), "needs sides in"),
+        (lambda ck: ck.update(preprocess=dict(PARAMS.to_dict(), size=10 ** 9)), "size"),
+        (lambda ck: ck.update(labels=dict(STATS.to_dict(), std=[1e300, 1.0, 1.0])), "beyond"),
+        (lambda ck: ck.update(int8=[1, 2]), "int8 calibration"),
+        (lambda ck: ck.update(int8={"format": "usv_docking.ndpe.int8/1", "engine": "x86", "observers": [1]}),
+         "observers"),
+        (lambda ck: ck.update(model_id=12), "model_id"),
+        (lambda ck: ck.update(model_id="ndpe-resnet_lite"), "model_id"),
+        (_flip_first_weight, "do not match the sha256"),
+        (lambda ck: ck["model_state"]["classifier.6.weight"].fill_(float("nan")), "NaN"),
+    ],
+)
+def test_crafted_metadata_and_weights_are_one_ndpe_error(tmp_path, change, words):
+    _, ck = _ckpt()
+    change(ck)
+    with pytest.raises(NdpeError, match=words):
+        Estimator.load(_save(tmp_path, ck), jit=False)
+
+
+def test_vgg_needs_an_input_its_pooling_leaves_something_of(tmp_path):
+    ck = {"format": FORMAT, "model_id": "ndpe-vgg19-000000000000", "arch": {"name": "vgg19", "kwargs": {"hidden": 8}},
+          "model_state": {"x": torch.zeros(1)}, "labels": STATS.to_dict(), "preprocess": {"size": 16}}
+    with pytest.raises(NdpeError, match=r"vgg19 needs sides in \[32, 1024\]"):
+        load_checkpoint(_save(tmp_path, ck))
+
+
+def test_a_flipped_byte_in_the_file_fails_the_archive_crc(saved, tmp_path):
+    _, _, path = saved
+    data = bytearray(open(path, "rb").read())
+    # A byte in the middle of the file is inside some tensor's data: torch alone would load it.
+    data[len(data) // 2] ^= 0x10
+    bad = tmp_path / "flipped.pt"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(NdpeError, match="fails its CRC-32"):
+        Estimator.load(str(bad))
+
+
+def test_file_damage_is_named_not_torch_advice(tmp_path):
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(np.random.default_rng(2).integers(0, 256, 4096, dtype=np.uint8).tobytes())
+    with pytest.raises(NdpeError, match="does not start as a zip archive") as e:
+        Estimator.load(str(junk))
+    empty = tmp_path / "empty.pt"
+    empty.write_bytes(b"")
+    with pytest.raises(NdpeError, match="empty file"):
+        Estimator.load(str(empty))
+    unsafe = _save(tmp_path, {"format": FORMAT, "thing": _NotPlainData()}, "unsafe.pt")
+    with pytest.raises(NdpeError, match="pickled metadata is not plain data") as e2:
+        Estimator.load(unsafe)
+    for err in (e, e2):
+        assert "file an issue" not in str(err.value) and "weights_only" not in str(err.value)
+
+
+def test_a_model_that_fails_its_warmup_is_an_ndpe_error(saved, monkeypatch):
+    _, _, path = saved
+
+    def broken(self, n=2):
+        raise RuntimeError("Output size is too small")
+
+    monkeypatch.setattr(Estimator, "warmup", broken)
+    with pytest.raises(NdpeError, match="fails on a 32x32 input: Output size is too small"):
+        Estimator.load(path, jit=False)
+
+
+def test_mc_samples_setting_is_bounded(saved):
+    _, _, path = saved
+    with pytest.raises(NdpeError, match="mc_samples"):
+        Estimator.load(path, jit=False, mc_samples=10 ** 6)
+
+
+MODELS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "models")
+
+
+@pytest.mark.parametrize("name", ["ndpe.pt", "ndpe_regression.pt"])
+def test_the_shipped_regressor_passes_every_check(name):
+    path = os.path.join(MODELS_DIR, name)
+    if not os.path.isfile(path):
+        pytest.skip("no models/%s in this checkout" % name)
+    ck = load_checkpoint(path)  # archive CRCs, bounds, fit, finite weights, sha256 in model_id
+    assert ck["format"] == FORMAT and ck["model_id"].startswith("ndpe-")

@@ -22,7 +22,24 @@ code from a file someone handed you)::
 :func:`save_checkpoint` writes atomically (temp file in the same folder,
 fsync, ``os.replace``), so a reader never sees half a file. :func:`load_checkpoint`
 validates everything and raises :class:`~usv_docking.ndpe.preprocess.NdpeError`
-with one clear message for a missing, corrupt or mismatched file.
+with one clear message for a missing, corrupt or mismatched file. What it
+checks, in order, before anything is built:
+
+* the file: not empty; a zip archive (``torch.save``'s format) whose every
+  member passes its CRC-32 (a flipped byte anywhere in the data is found here,
+  the metadata's bytes included); then ``torch.load(weights_only=True)``;
+* the metadata, each field with bounds: the architecture's kwargs
+  (:func:`~usv_docking.ndpe.model.check_arch_kwargs`; one input channel, three
+  outputs), label statistics (finite, ``|mean|`` and ``std`` within
+  :data:`MAX_LABEL_VALUE`), preprocessing (a side at most
+  :data:`MAX_INPUT_SIDE`, and at least what the backbone's pooling needs),
+  ``uncertainty`` (``samples`` 0 or 2 .. :data:`MAX_MC_SAMPLES`, a finite
+  ``cov_scale`` in (0, :data:`MAX_COV_SCALE`], three finite ``min_var`` >= 0),
+  ``int8`` (format, head, a mapping of finite observer tensors);
+* the weights: a mapping of names to dense tensors that fit the architecture
+  as built on the ``meta`` device (no memory: names, shapes, dtypes, at most
+  :data:`MAX_PARAMETERS`), all finite, and whose sha256 is the one
+  ``model_id`` ends with (:func:`state_dict_sha256`).
 """
 
 from __future__ import annotations
@@ -31,16 +48,20 @@ import dataclasses
 import datetime
 import hashlib
 import math
+import numbers
 import os
+import re
 import tempfile
+import zipfile
 from typing import Any, Dict, List, Mapping, Optional, Tuple
 
 import numpy as np
 import torch
 
 import usv_docking
-from usv_docking.ndpe.model import MODELS, NDPENet, build_model
+from usv_docking.ndpe.model import MODELS, NDPENet, build_model, check_arch_kwargs, count_parameters
 from usv_docking.ndpe.preprocess import NdpeError, PreprocessError, PreprocessParams
+from usv_docking.ndpe.quantize import HEADS, INT8_FORMAT
 from usv_docking.ndpe.uncertainty import DEFAULT_MIN_VAR
 
 __all__ = [
@@ -55,13 +76,34 @@ __all__ = [
     "state_dict_sha256",
     "plain",
     "validate_checkpoint",
+    "uncertainty_settings",
     "describe",
+    "MAX_PARAMETERS",
+    "MAX_INPUT_SIDE",
+    "MAX_MC_SAMPLES",
+    "MAX_COV_SCALE",
+    "MAX_LABEL_VALUE",
 ]
 
 FORMAT = "usv_docking.ndpe/1"
 #: The regression targets, in order: the dock in base_link, x [m], y [m], yaw [rad].
 LABEL_COLUMNS = ("label_x", "label_y", "label_yaw")
 _REQUIRED = ("format", "model_id", "arch", "model_state", "labels", "preprocess")
+
+#: Bounds on what a checkpoint may ask for (the paper's VGG-19 has 139 M parameters, a
+#: 224 px input, 16 MC samples; the labels are metres and radians).
+MAX_PARAMETERS = 500_000_000
+#: The T265 frame is 848x800: a larger network input only upsamples it, and costs memory.
+MAX_INPUT_SIDE = 1024
+MAX_MC_SAMPLES = 256
+MAX_COV_SCALE = 1e6
+MAX_LABEL_VALUE = 1e4
+#: Input side each backbone needs at least: VGG's five 2x2 max-pools leave nothing below 32 px.
+_MIN_INPUT_SIDE = {"vgg19": 32, "vgg19_narrow": 32}
+_MODEL_ID = re.compile(r"^ndpe-.*-([0-9a-f]{12})$")
+_WEIGHT_DTYPES = (torch.float32, torch.float16, torch.bfloat16, torch.float64, torch.int64)
+_ZIP_MAGIC = b"PK\x03\x04"
+_LEGACY_MAGIC = b"\x80\x02"  # torch's pre-1.6 format: a protocol-2 pickle
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,7 +156,7 @@ class LabelStats:
                 tuple(str(c) for c in d["columns"]),
             )
         except (KeyError, TypeError, ValueError) as e:
-            raise NdpeError("bad label statistics %r: %s" % (d, e)) from e
+            raise NdpeError("bad label statistics %.200r: %s" % (d, e)) from e
 
 
 def plain(obj: Any) -> Any:
@@ -207,12 +249,18 @@ def save_checkpoint(ckpt: Mapping[str, Any], path: str) -> str:
 def read_checkpoint_file(path: str, map_location: str = "cpu") -> Any:
     """The object in a torch file, loaded with ``weights_only=True`` (no pickled code runs).
 
-    :raises NdpeError: missing, not a regular file, or not a readable (safe) torch file.
+    The archive is checked first (module docstring), so a damaged file is refused with what is
+    wrong with it, before torch reads it.
+
+    :raises NdpeError: missing, not a regular file, empty, damaged, or not a readable (safe) torch file.
     """
     if not os.path.exists(path):
         raise NdpeError("NDPE checkpoint %s: no such file" % path)
     if not os.path.isfile(path):
         raise NdpeError("NDPE checkpoint %s: not a regular file" % path)
+    why = _archive_damage(path)
+    if why is not None:
+        raise NdpeError("NDPE checkpoint %s: not a readable torch checkpoint: %s" % (path, why))
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # noqa: BLE001 - torch.load raises many types (RuntimeError, UnpicklingError, EOFError, ...) for a bad file
@@ -220,6 +268,30 @@ def read_checkpoint_file(path: str, map_location: str = "cpu") -> Any:
             "NDPE checkpoint %s: not a readable torch checkpoint (corrupt, truncated or unsafe?): %s"
             % (path, _reason(e))
         ) from e
+
+
+def _archive_damage(path: str) -> Optional[str]:
+    """Why the file at ``path`` is not an intact torch archive, or None (a legacy-format file is left to torch)."""
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(4)
+    except OSError as e:
+        return "cannot read: %s" % (e.strerror or e)
+    if not magic:
+        return "empty file (0 bytes)"
+    if magic.startswith(_LEGACY_MAGIC):
+        return None
+    if magic != _ZIP_MAGIC:
+        return ("it does not start as a zip archive (torch.save's format) does "
+                "(random bytes, a damaged start or another kind of file?)")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            bad = zf.testzip()  # reads every member and checks its CRC-32
+    except Exception as e:  # noqa: BLE001 - zipfile raises BadZipFile, EOFError, ValueError, NotImplementedError, ... on damage
+        return "damaged or truncated zip archive (%s: %s)" % (type(e).__name__, _reason(e))
+    if bad is not None:
+        return "the archive member %s fails its CRC-32: the file is damaged (changed bytes)" % bad
+    return None
 
 
 def load_checkpoint(path: str, map_location: str = "cpu") -> Dict[str, Any]:
@@ -236,16 +308,25 @@ def load_checkpoint(path: str, map_location: str = "cpu") -> Dict[str, Any]:
 
 
 def _reason(e: BaseException) -> str:
-    # torch's messages run to many lines; keep the one that says what failed.
-    lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
-    for ln in lines:
-        if "error:" in ln.lower():
-            return ln
-    return lines[0] if lines else type(e).__name__
+    """The line of an exception's message that says what failed, without torch's advice around it.
+
+    torch's weights-only refusal opens with paragraphs about ``weights_only`` and a request to file
+    an issue, and miniz's messages end with "This is an internal miniz error...": neither says
+    what is wrong with the file, the part between does.
+    """
+    text = str(e)
+    m = re.search(r"WeightsUnpickler error:\s*(.+)", text, re.S)
+    if m:
+        cause = next((ln.strip() for ln in m.group(1).splitlines() if ln.strip()), "")
+        return "its pickled metadata is not plain data (%s)" % (cause or "unknown")
+    for ln in (ln.strip() for ln in text.splitlines()):
+        if ln and "please file an issue" not in ln.lower() and "weights_only" not in ln:
+            return ln.split(" This is an internal miniz error")[0]
+    return type(e).__name__ if not text.strip() else "unreadable (%s)" % type(e).__name__
 
 
 def validate_checkpoint(ckpt: Any, path: str = "<checkpoint>") -> Dict[str, Any]:
-    """The checks of :func:`load_checkpoint` on an already loaded object; returns it."""
+    """The checks of :func:`load_checkpoint` (module docstring) on an already loaded object; returns it."""
     if not isinstance(ckpt, dict):
         raise NdpeError(
             "NDPE checkpoint %s: holds a %s, not a checkpoint dict (a bare state_dict? use --pretrained)"
@@ -262,12 +343,13 @@ def validate_checkpoint(ckpt: Any, path: str = "<checkpoint>") -> Dict[str, Any]
         or not isinstance(arch.get("name"), str)
         or not isinstance(arch.get("kwargs", {}), dict)
     ):
-        raise NdpeError("NDPE checkpoint %s: bad architecture record %r" % (path, arch))
+        raise NdpeError("NDPE checkpoint %s: bad architecture record %.200r" % (path, arch))
     if arch["name"] not in MODELS:
         raise NdpeError(
-            "NDPE checkpoint %s: unknown architecture %r (this software knows %s)"
+            "NDPE checkpoint %s: unknown architecture %.200r (this software knows %s)"
             % (path, arch["name"], ", ".join(sorted(MODELS)))
         )
+    kwargs = _arch_kwargs(arch, path)
     try:
         labels = LabelStats.from_dict(ckpt["labels"])
     except NdpeError as e:
@@ -277,33 +359,82 @@ def validate_checkpoint(ckpt: Any, path: str = "<checkpoint>") -> Dict[str, Any]
             "NDPE checkpoint %s: predicts %s, the estimator needs %s"
             % (path, list(labels.columns), list(LABEL_COLUMNS))
         )
+    if max(abs(v) for v in labels.mean) > MAX_LABEL_VALUE or max(labels.std) > MAX_LABEL_VALUE:
+        raise NdpeError("NDPE checkpoint %s: label statistics beyond %g (m, rad): mean %s std %s"
+                        % (path, MAX_LABEL_VALUE, labels.mean, labels.std))
     try:
-        PreprocessParams.from_dict(ckpt["preprocess"])
+        params = PreprocessParams.from_dict(ckpt["preprocess"])
     except PreprocessError as e:
         raise NdpeError("NDPE checkpoint %s: %s" % (path, e)) from e
-    if not isinstance(ckpt["model_state"], dict) or not ckpt["model_state"]:
+    side = _MIN_INPUT_SIDE.get(arch["name"], 8)
+    if max(params.shape) > MAX_INPUT_SIDE or min(params.shape) < side:
+        raise NdpeError("NDPE checkpoint %s: network input %dx%d px, %s needs sides in [%d, %d]"
+                        % (path, params.shape[1], params.shape[0], arch["name"], side, MAX_INPUT_SIDE))
+    uncertainty_settings(ckpt, path)
+    _check_int8(ckpt.get("int8"), path)
+    if not isinstance(ckpt["model_id"], str) or not _MODEL_ID.match(ckpt["model_id"]):
+        raise NdpeError("NDPE checkpoint %s: model_id %.80r is not 'ndpe-<arch>-<12 hex digits>'"
+                        % (path, ckpt["model_id"]))
+    state = ckpt["model_state"]
+    if not isinstance(state, dict) or not state:
         raise NdpeError("NDPE checkpoint %s: model_state is empty or not a state_dict" % path)
+    _check_fit(arch["name"], kwargs, state, path)
+    for k, t in state.items():
+        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            raise NdpeError("NDPE checkpoint %s: weights %s hold NaN or infinite values" % (path, k))
+    want = _MODEL_ID.match(ckpt["model_id"]).group(1)  # type: ignore[union-attr]
+    if state_dict_sha256(state)[:12] != want:
+        raise NdpeError("NDPE checkpoint %s: the weights do not match the sha256 in model_id %s (damaged or "
+                        "edited weights?)" % (path, ckpt["model_id"]))
     return ckpt
 
 
-def model_from_checkpoint(
-    ckpt: Mapping[str, Any], path: str = "<checkpoint>"
-) -> Tuple[NDPENet, LabelStats, PreprocessParams]:
-    """Rebuild (model in eval mode on CPU, label statistics, preprocessing) from a validated checkpoint.
+def _arch_kwargs(arch: Mapping[str, Any], path: str) -> Dict[str, Any]:
+    """The recorded kwargs, bounded (:func:`~usv_docking.ndpe.model.check_arch_kwargs`), for one-channel
+    images in and the three labels out."""
+    try:
+        kwargs = check_arch_kwargs(arch["name"], arch.get("kwargs", {}))
+    except NdpeError as e:
+        raise NdpeError("NDPE checkpoint %s: %s" % (path, e)) from e
+    if kwargs.get("in_channels", 1) != 1 or kwargs.get("num_outputs", len(LABEL_COLUMNS)) != len(LABEL_COLUMNS):
+        raise NdpeError("NDPE checkpoint %s: architecture %s takes %d channel(s) and gives %d outputs, the "
+                        "estimator feeds 1 (mono8) and reads %d"
+                        % (path, arch["name"], kwargs.get("in_channels", 1),
+                           kwargs.get("num_outputs", len(LABEL_COLUMNS)), len(LABEL_COLUMNS)))
+    return kwargs
 
-    :raises NdpeError: the weights do not fit the recorded architecture (missing,
-        unexpected or wrongly shaped parameters).
-    """
-    arch = ckpt["arch"]
-    model = build_model(arch["name"], **dict(arch.get("kwargs", {})))
-    state = ckpt["model_state"]
-    own = model.state_dict()
+
+def _check_fit(name: str, kwargs: Mapping[str, Any], state: Mapping[Any, Any], path: str) -> None:
+    """The weights fit the architecture: built on the ``meta`` device (names, shapes, dtypes; no memory)."""
+    bad_keys = [k for k in state if not isinstance(k, str)]
+    if bad_keys:
+        raise NdpeError("NDPE checkpoint %s: model_state has non-text keys %.80r" % (path, bad_keys[:3]))
+    not_tensors = sorted(k for k, v in state.items() if not isinstance(v, torch.Tensor))
+    if not_tensors:
+        raise NdpeError("NDPE checkpoint %s: model_state entries that are not tensors: %s"
+                        % (path, ", ".join(not_tensors[:5])))
+    odd = sorted(k for k, v in state.items()
+                 if v.layout != torch.strided or v.is_quantized or v.dtype not in _WEIGHT_DTYPES)
+    if odd:
+        raise NdpeError("NDPE checkpoint %s: weights %s are not dense float tensors (%s)" % (
+            path, ", ".join(odd[:5]), state[odd[0]].dtype))
+    try:
+        with torch.device("meta"):
+            skeleton = build_model(name, **kwargs)
+    except (NdpeError, RuntimeError, ValueError) as e:
+        raise NdpeError("NDPE checkpoint %s: architecture %s cannot be built from %r: %s"
+                        % (path, name, dict(kwargs), e)) from e
+    n = count_parameters(skeleton)
+    if n > MAX_PARAMETERS:
+        raise NdpeError("NDPE checkpoint %s: architecture %s with %r has %d parameters, more than %d"
+                        % (path, name, dict(kwargs), n, MAX_PARAMETERS))
+    own = skeleton.state_dict()
     missing = sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))
     wrong: List[str] = [
         "%s %s (model %s)" % (k, tuple(state[k].shape), tuple(own[k].shape))
         for k in sorted(set(own) & set(state))
-        if not isinstance(state[k], torch.Tensor) or tuple(state[k].shape) != tuple(own[k].shape)
+        if tuple(state[k].shape) != tuple(own[k].shape) or state[k].is_floating_point() != own[k].is_floating_point()
     ]
     if missing or unexpected or wrong:
         parts = []
@@ -313,8 +444,75 @@ def model_from_checkpoint(
                     "%s %s%s" % (what, ", ".join(keys[:5]), " (+%d more)" % (len(keys) - 5) if len(keys) > 5 else "")
                 )
         raise NdpeError(
-            "NDPE checkpoint %s: weights do not fit architecture %s: %s" % (path, arch["name"], "; ".join(parts))
+            "NDPE checkpoint %s: weights do not fit architecture %s: %s" % (path, name, "; ".join(parts))
         )
+
+
+def _finite_number(v: Any) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(float(v))
+
+
+def uncertainty_settings(ckpt: Mapping[str, Any], path: str = "<checkpoint>") -> Tuple[int, float, Tuple[float, ...]]:
+    """``(samples, cov_scale, min_var)`` of a checkpoint's ``uncertainty`` record (defaults where absent).
+
+    :raises NdpeError: not a mapping, another method, or a value of the wrong type or out of bounds
+        (module docstring).
+    """
+    unc = ckpt.get("uncertainty")
+    if unc is None:
+        unc = {}
+    if not isinstance(unc, Mapping):
+        raise NdpeError("NDPE checkpoint %s: uncertainty must be a mapping, got %s" % (path, type(unc).__name__))
+    if unc.get("method", "mc_dropout") != "mc_dropout":
+        raise NdpeError("NDPE checkpoint %s: uncertainty method %.80r, this software knows 'mc_dropout'"
+                        % (path, unc.get("method")))
+    samples = unc.get("samples", 16)
+    if not (isinstance(samples, numbers.Integral) and not isinstance(samples, bool)
+            and (samples == 0 or 2 <= samples <= MAX_MC_SAMPLES)):
+        raise NdpeError("NDPE checkpoint %s: uncertainty samples must be 0 or an integer in [2, %d], got %.80r"
+                        % (path, MAX_MC_SAMPLES, samples))
+    scale = unc.get("cov_scale", 1.0)
+    if not (_finite_number(scale) and 0 < float(scale) <= MAX_COV_SCALE):
+        raise NdpeError("NDPE checkpoint %s: uncertainty cov_scale must be a number in (0, %g], got %.80r"
+                        % (path, MAX_COV_SCALE, scale))
+    min_var = unc.get("min_var", DEFAULT_MIN_VAR)
+    if not (isinstance(min_var, (list, tuple)) and len(min_var) == len(LABEL_COLUMNS)
+            and all(_finite_number(v) and 0 <= float(v) <= MAX_LABEL_VALUE for v in min_var)):
+        raise NdpeError("NDPE checkpoint %s: uncertainty min_var must be %d numbers in [0, %g], got %.80r"
+                        % (path, len(LABEL_COLUMNS), MAX_LABEL_VALUE, min_var))
+    return int(samples), float(scale), tuple(float(v) for v in min_var)
+
+
+def _check_int8(cal: Any, path: str) -> None:
+    """An int8 calibration record, if any: its format, head and observers (finite tensors)."""
+    if cal is None:
+        return
+    if not isinstance(cal, dict) or cal.get("format") != INT8_FORMAT:
+        raise NdpeError("NDPE checkpoint %s: int8 calibration: format %.80r, this software reads %r"
+                        % (path, cal.get("format") if isinstance(cal, dict) else type(cal).__name__, INT8_FORMAT))
+    if cal.get("head", "fp32") not in HEADS or not isinstance(cal.get("engine"), str):
+        raise NdpeError("NDPE checkpoint %s: int8 calibration: head %.40r / engine %.40r (heads: %s)"
+                        % (path, cal.get("head"), cal.get("engine"), ", ".join(HEADS)))
+    obs = cal.get("observers")
+    if not isinstance(obs, dict) or not all(
+            isinstance(k, str) and isinstance(v, torch.Tensor) and v.layout == torch.strided and not v.is_quantized
+            and (not v.is_floating_point() or bool(torch.isfinite(v).all())) for k, v in obs.items()):
+        raise NdpeError("NDPE checkpoint %s: int8 calibration: observers must map names to finite tensors" % path)
+
+
+def model_from_checkpoint(
+    ckpt: Mapping[str, Any], path: str = "<checkpoint>"
+) -> Tuple[NDPENet, LabelStats, PreprocessParams]:
+    """Rebuild (model in eval mode on CPU, label statistics, preprocessing) from a validated checkpoint.
+
+    :raises NdpeError: the architecture is out of bounds or the weights do not fit it (missing,
+        unexpected or wrongly shaped parameters); checked before the model is allocated.
+    """
+    arch = ckpt["arch"]
+    kwargs = _arch_kwargs(arch, path)
+    state = ckpt["model_state"]
+    _check_fit(arch["name"], kwargs, state, path)
+    model = build_model(arch["name"], **kwargs)
     model.load_state_dict(state)
     model.eval()
     return model, LabelStats.from_dict(ckpt["labels"]), PreprocessParams.from_dict(ckpt["preprocess"])

@@ -47,7 +47,13 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from usv_docking.ndpe.checkpoint import LabelStats, load_checkpoint, model_from_checkpoint
+from usv_docking.ndpe.checkpoint import (
+    MAX_MC_SAMPLES,
+    LabelStats,
+    load_checkpoint,
+    model_from_checkpoint,
+    uncertainty_settings,
+)
 from usv_docking.ndpe.model import NDPENet
 from usv_docking.ndpe.preprocess import NdpeError, PreprocessParams, crop_resize, normalize
 from usv_docking.ndpe.uncertainty import DEFAULT_MIN_VAR, mc_moments, wrap_angles
@@ -145,8 +151,8 @@ class Estimator:
         """``int8``: the checkpoint's int8 calibration (:func:`usv_docking.ndpe.quantize.calibrate`), if any."""
         if precision not in PRECISIONS:
             raise NdpeError("precision must be one of %s, got %r" % (", ".join(PRECISIONS), precision))
-        if int(mc_samples) < 0 or int(mc_samples) == 1:
-            raise NdpeError("mc_samples must be 0 (off) or >= 2, got %r" % (mc_samples,))
+        if int(mc_samples) < 0 or int(mc_samples) == 1 or int(mc_samples) > MAX_MC_SAMPLES:
+            raise NdpeError("mc_samples must be 0 (off) or in [2, %d], got %r" % (MAX_MC_SAMPLES, mc_samples))
         self.device = resolve_device(device)
         if precision == "auto":
             if self.device.type == "cpu" and int8:
@@ -216,15 +222,17 @@ class Estimator:
         :param mc_samples: None = the checkpoint's setting (16 by default); 0 = off.
         :param num_threads: ``torch.set_num_threads`` (process-wide) if given.
         :param warmup: forwards run once here so the first real frame is not slow.
-        :raises NdpeError: missing, corrupt or mismatched checkpoint; bad device / precision.
+        :raises NdpeError: missing, corrupt or mismatched checkpoint (every check of
+            :func:`~usv_docking.ndpe.checkpoint.load_checkpoint`: bounds, weights hash, finite
+            weights); bad device / precision; a model that fails on its own input.
         """
         if num_threads is not None:
             torch.set_num_threads(int(num_threads))
         ckpt = load_checkpoint(path)
+        samples, cov_scale, min_var = uncertainty_settings(ckpt, path)
         model, labels, params = model_from_checkpoint(ckpt, path)
         for k in ("model_state", "resume"):  # copied into the model / not needed: free them before the conversions
             ckpt.pop(k, None)
-        unc = ckpt.get("uncertainty") or {}
         meta = {k: v for k, v in ckpt.items() if k != "int8"}
         if isinstance(ckpt.get("int8"), dict):  # (anything else is refused by the Estimator)
             meta["int8"] = {k: v for k, v in ckpt["int8"].items() if k != "observers"}
@@ -237,13 +245,17 @@ class Estimator:
             device=device,
             precision=precision,
             jit=jit,
-            mc_samples=int(unc.get("samples", 16)) if mc_samples is None else int(mc_samples),
-            cov_scale=float(unc.get("cov_scale", 1.0)),
-            min_var=tuple(unc.get("min_var", DEFAULT_MIN_VAR)),
+            mc_samples=samples if mc_samples is None else int(mc_samples),
+            cov_scale=cov_scale,
+            min_var=min_var,
             checkpoint=meta,
             int8=ckpt.get("int8"),
         )
-        est.warmup(warmup)
+        try:
+            est.warmup(warmup)
+        except RuntimeError as e:  # the bounds make this unlikely; a model that cannot run must not start a node
+            raise NdpeError("NDPE checkpoint %s: the model fails on a %dx%d input: %s"
+                            % (path, params.shape[1], params.shape[0], str(e).splitlines()[0] if str(e) else e)) from e
         return est
 
     @property

@@ -30,7 +30,9 @@ batched forward, plus one deterministic row (the estimate itself).
 
 from __future__ import annotations
 
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
+import math
+import numbers
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import torch
 import torch.nn as nn
@@ -43,6 +45,8 @@ __all__ = [
     "MODELS",
     "LIGHT_BACKBONE",
     "build_model",
+    "check_arch_kwargs",
+    "ARCH_KWARGS",
     "make_vgg_features",
     "load_torchvision_vgg19",
     "load_pretrained",
@@ -332,14 +336,75 @@ MODELS: Dict[str, Callable[..., NDPENet]] = {
 LIGHT_BACKBONE = "resnet_lite"
 
 
-def build_model(name: str, **kwargs: Any) -> NDPENet:
-    """Build architecture ``name`` of :data:`MODELS` with ``kwargs``; unknown name or kwargs raise :class:`NdpeError`."""
+_HIDDEN = ("int", 1, 16384)  # VGG-19's head: 4096
+_POOL = ("int", 1, 32)  # VGG-19: 7
+_COMMON = {"in_channels": ("int", 1, 4), "num_outputs": ("int", 1, 64), "dropout": ("fraction", 0.0, 1.0),
+           "hidden": _HIDDEN}
+#: What each builder's keyword arguments may be: (kind, lo, hi), closed ranges except ``fraction`` ([lo, hi))
+#: and ``scale`` ((lo, hi]); ``ints`` is a list of 1 to ``hi`` integers each in [1, 2048]. Checked by
+#: :func:`build_model` before a layer exists, so recorded kwargs (a checkpoint's) cannot ask for a negative
+#: or absurd layer; the ranges are an order of magnitude beyond every model trained here.
+ARCH_KWARGS: Dict[str, Dict[str, Tuple[str, float, float]]] = {
+    "vgg19": dict(_COMMON),
+    "vgg19_narrow": dict(_COMMON, width=("scale", 0.0, 4.0)),
+    "resnet_lite": dict(_COMMON, widths=("ints", 1, 8), blocks=("int", 1, 16), pool=_POOL),
+    "mobilenet_lite": dict(_COMMON, widths=("ints", 1, 6), expand=("int", 1, 16), pool=_POOL),
+}
+_MAX_WIDTH = 2048
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def check_arch_kwargs(name: str, kwargs: Mapping[str, Any]) -> Dict[str, Any]:
+    """``kwargs`` for architecture ``name`` checked against :data:`ARCH_KWARGS` (ints as int, widths as a tuple).
+
+    :raises NdpeError: an unknown architecture or argument, a value of the wrong type or out of its range.
+    """
     if name not in MODELS:
         raise NdpeError("unknown NDPE architecture %r (known: %s)" % (name, ", ".join(sorted(MODELS))))
-    try:
-        return MODELS[name](**kwargs)
-    except TypeError as e:
-        raise NdpeError("architecture %s does not take arguments %r: %s" % (name, kwargs, e)) from e
+    if not isinstance(kwargs, Mapping):
+        raise NdpeError("arguments of architecture %s must be a mapping, got %s" % (name, type(kwargs).__name__))
+    schema = ARCH_KWARGS[name]
+    unknown = sorted(str(k) for k in kwargs if k not in schema)
+    if unknown:
+        raise NdpeError("architecture %s does not take argument(s) %s (it takes %s)"
+                        % (name, ", ".join(unknown), ", ".join(sorted(schema))))
+    out: Dict[str, Any] = {}
+    for k, v in kwargs.items():
+        kind, lo, hi = schema[k]
+        if kind == "int":
+            ok = _is_int(v) and lo <= v <= hi
+            want = "an integer in [%d, %d]" % (lo, hi)
+            val: Any = int(v) if ok else None
+        elif kind == "ints":
+            ok = (isinstance(v, (list, tuple)) and lo <= len(v) <= hi
+                  and all(_is_int(w) and 1 <= w <= _MAX_WIDTH for w in v))
+            want = "a list of %d to %d integers in [1, %d]" % (lo, hi, _MAX_WIDTH)
+            val = tuple(int(w) for w in v) if ok else None
+        else:
+            real = isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(float(v))
+            if kind == "fraction":
+                ok = real and lo <= float(v) < hi
+                want = "a number in [%g, %g)" % (lo, hi)
+            else:
+                ok = real and lo < float(v) <= hi
+                want = "a number in (%g, %g]" % (lo, hi)
+            val = float(v) if ok else None
+        if not ok:
+            raise NdpeError("architecture %s: argument %s must be %s, got %r" % (name, k, want, v))
+        out[str(k)] = val
+    return out
+
+
+def build_model(name: str, **kwargs: Any) -> NDPENet:
+    """Build architecture ``name`` of :data:`MODELS` with ``kwargs`` (checked by :func:`check_arch_kwargs` first).
+
+    :raises NdpeError: an unknown name, an unknown argument or a value out of its range.
+    """
+    checked = check_arch_kwargs(name, kwargs)
+    return MODELS[name](**checked)
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -185,11 +185,15 @@ def quantized_backbone(backbone: nn.Module, params: PreprocessParams, calibratio
     if set(have) != want:
         raise NdpeError("int8 calibration does not fit this backbone (%d observers recorded, %d expected): "
                         "run ndpe_quantize on this checkpoint again" % (len(have), len(want)))
-    prepared.load_state_dict(have, strict=False)
     _, _, convert_fx = _fx()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return convert_fx(prepared).eval()
+    try:
+        prepared.load_state_dict(have, strict=False)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return convert_fx(prepared).eval()
+    except (RuntimeError, TypeError, ValueError) as e:  # observers of the wrong shape or dtype (a damaged record)
+        raise NdpeError("int8 calibration does not fit this backbone: %s: run ndpe_quantize on this checkpoint "
+                        "again" % (str(e).splitlines()[0] if str(e) else type(e).__name__)) from e
 
 
 def simulator_images(n: int, seed: int = 20000, per_scene: int = 8) -> Iterable[np.ndarray]:
