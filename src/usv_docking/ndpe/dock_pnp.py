@@ -39,6 +39,8 @@ __all__ = ["PnpResult", "solve_dock_pose", "MIN_KEYPOINTS"]
 #: Fewer keypoints than this: no pose (the dock is not seen well enough).
 MIN_KEYPOINTS = 5
 _HUBER_PX = 1.5
+#: A detection further than this from the fitted pose's projection is an outlier [px].
+_INLIER_PX = 6.0
 _PRIOR_SIGMA = np.array([np.inf, np.inf, 0.05, math.radians(4.0), math.radians(4.0), np.inf])
 
 
@@ -113,9 +115,12 @@ def solve_dock_pose(camera: FisheyeCamera, base_T_optical: Transform3D, points_d
     if len(idx) < MIN_KEYPOINTS:
         return None
     norm = rays[front][:, :2] / rays[front][:, 2:3]
+    # RANSAC's threshold is on the normalised plane, where a pixel at angle theta from the axis
+    # weighs 1 / (f cos^2 theta): scale 3 px by the detections' median angle.
+    cos2 = float(np.median(rays[front][:, 2])) ** 2
     ok, rvec, tvec, inl = cv2.solvePnPRansac(pts[idx].astype(np.float64), norm.astype(np.float64), np.eye(3), None,
-                                             iterationsCount=60, reprojectionError=3.0 / camera.fx,
-                                             confidence=0.99, flags=cv2.SOLVEPNP_EPNP)
+                                             iterationsCount=100, reprojectionError=3.0 / (camera.fx * cos2),
+                                             confidence=0.995, flags=cv2.SOLVEPNP_EPNP)
     if not ok or inl is None or len(inl) < 4:
         # A nearly degenerate view (the dock edge-on far away): the global SQPnP on every point.
         ok, rvec, tvec = cv2.solvePnP(pts[idx].astype(np.float64), norm.astype(np.float64), np.eye(3), None,
@@ -130,38 +135,35 @@ def solve_dock_pose(camera: FisheyeCamera, base_T_optical: Transform3D, points_d
     if not np.all(np.isfinite(p)) or np.hypot(p[0], p[1]) > 100.0:
         return None
     opt_T_base = base_T_optical.inverse()
-    sel = use.copy()
-    sw = w[sel]
     prior_w = np.where(np.isfinite(_PRIOR_SIGMA), 1.0 / np.square(np.where(np.isfinite(_PRIOR_SIGMA),
                                                                             _PRIOR_SIGMA, 1.0)), 0.0)
     eps = np.array([1e-4, 1e-4, 1e-4, 1e-5, 1e-5, 1e-5])
-    P, X = pts[sel], px[sel]
-    hub = np.ones(2 * len(P))
-    r0, J = _jacobian(camera, opt_T_base, p, P, X, eps)
-    for _ in range(iterations):
-        if not (np.all(np.isfinite(r0)) and np.all(np.isfinite(J))):
+    cand = np.nonzero(use)[0]
+    # Start from the detections the initial pose explains (every detection, behind-the-lens ones too).
+    r_all, _ = _jacobian(camera, opt_T_base, p, pts[cand], px[cand], eps)
+    e_all = np.hypot(*r_all.reshape(-1, 2).T)
+    sel = cand[e_all < _INLIER_PX * 3.0]
+    if len(sel) < MIN_KEYPOINTS:
+        return None
+    for _ in range(3):  # refine on the inliers, re-admit the detections within the inlier bound, repeat
+        p, r0, J, hub = _refine(camera, opt_T_base, p, pts[sel], px[sel], w[sel], prior_w, eps, iterations)
+        if p is None:
             return None
-        a = np.abs(r0)
-        hub = np.where(a <= _HUBER_PX, 1.0, _HUBER_PX / np.maximum(a, 1e-12))
-        W = hub * np.repeat(sw, 2)
-        H = J.T @ (J * W[:, None]) + np.diag(prior_w)
-        g = J.T @ (W * r0) + prior_w * (p - np.array([0, 0, 0, 0, 0, p[5]]))
-        try:
-            step = np.linalg.solve(H, g)
-        except np.linalg.LinAlgError:
+        r_all, _ = _jacobian(camera, opt_T_base, p, pts[cand], px[cand], eps)
+        new = cand[np.hypot(*r_all.reshape(-1, 2).T) < _INLIER_PX]
+        if len(new) < MIN_KEYPOINTS:
             return None
-        p = p - step
-        r0, J = _jacobian(camera, opt_T_base, p, P, X, eps)
-        if np.max(np.abs(step[:3])) < 1e-4 and np.max(np.abs(step[3:])) < 1e-5:
+        if np.array_equal(new, sel):
             break
-    if not np.all(np.isfinite(r0)):
-        return None
-    res = r0.reshape(-1, 2)
-    err = np.hypot(res[:, 0], res[:, 1])
+        sel = new
+    else:
+        p, r0, J, hub = _refine(camera, opt_T_base, p, pts[sel], px[sel], w[sel], prior_w, eps, iterations)
+        if p is None:
+            return None
     inliers = np.zeros(len(w), bool)
-    inliers[np.nonzero(sel)[0]] = err < 4.0 * _HUBER_PX
-    if inliers.sum() < MIN_KEYPOINTS - 1:
-        return None
+    inliers[sel] = True
+    sw = w[sel]
+    err = np.hypot(*r0.reshape(-1, 2).T)
     W = hub * np.repeat(sw, 2)
     dof = max(1, len(r0) - 6)
     rms = float(math.sqrt(np.sum(W * r0 ** 2) / max(np.sum(W), 1e-9) * len(r0) / dof))
@@ -178,3 +180,28 @@ def solve_dock_pose(camera: FisheyeCamera, base_T_optical: Transform3D, points_d
     if not (np.all(np.isfinite(cov)) and np.all(np.isfinite(p))):
         return None
     return PnpResult(np.array([p[0], p[1], yaw]), cov, inliers, float(math.sqrt(np.mean(err ** 2))), p)
+
+
+def _refine(camera, opt_T_base, p, P, X, sw, prior_w, eps, iterations):
+    """Gauss-Newton with Huber weights from ``p``: (p, residuals, Jacobian, Huber weights), p None on failure."""
+    r0, J = _jacobian(camera, opt_T_base, p, P, X, eps)
+    hub = np.ones(len(r0))
+    for _ in range(iterations):
+        if not (np.all(np.isfinite(r0)) and np.all(np.isfinite(J))):
+            return None, None, None, None
+        a = np.abs(r0)
+        hub = np.where(a <= _HUBER_PX, 1.0, _HUBER_PX / np.maximum(a, 1e-12))
+        W = hub * np.repeat(sw, 2)
+        H = J.T @ (J * W[:, None]) + np.diag(prior_w)
+        g = J.T @ (W * r0) + prior_w * (p - np.array([0, 0, 0, 0, 0, p[5]]))
+        try:
+            step = np.linalg.solve(H, g)
+        except np.linalg.LinAlgError:
+            return None, None, None, None
+        p = p - step
+        r0, J = _jacobian(camera, opt_T_base, p, P, X, eps)
+        if np.max(np.abs(step[:3])) < 1e-4 and np.max(np.abs(step[3:])) < 1e-5:
+            break
+    if not (np.all(np.isfinite(r0)) and np.all(np.isfinite(J))):
+        return None, None, None, None
+    return p, r0, J, hub
