@@ -33,7 +33,7 @@ pass, then for ``--seconds`` of wall time records:
 Models: ``--backbones`` (default vgg19, vgg19:int8, resnet_lite, mobilenet_lite; random
 init at ``--size`` px, default 224 = the paper's: speed does not depend on
 the weights), each written as a checkpoint by a child process, plus
-``models/ndpe.pt`` when it exists (``--no-shipped`` leaves it out) and, as
+``models/ndpe_regression.pt`` (the direct-regression baseline) when it exists (``--no-shipped`` leaves it out) and, as
 ``shipped_int8``, the same calibrated for int8 (``--no-shipped-int8``). A
 ``NAME:int8`` model (JSON key ``NAME_int8``) carries an int8 calibration on
 ``--int8-images`` simulator frames (:mod:`usv_docking.ndpe.quantize`), so the
@@ -57,7 +57,7 @@ data/sim_heldout_dock that exist): ``pos_rmse_m``, ``yaw_rmse_deg``,
 ``pos_median_m``, ``yaw_median_deg`` and ``bands`` "0-5m" / "5-10m". Accuracy
 is measured, after the timing runs and in a child process, with
 :func:`usv_docking.ndpe.evaluate.evaluate` (what ``ndpe_eval`` runs) only for
-checkpoints with trained weights (models/ndpe.pt); random-init models, or no
+checkpoints with trained weights (models/ndpe_regression.pt); random-init models, or no
 held-out folder, or ``--no-accuracy``, give nulls and an ``accuracy`` reason.
 """
 
@@ -82,7 +82,8 @@ from usv_docking.hostinfo import machine_description  # noqa: E402
 from usv_docking.nodes.trial import free_port  # noqa: E402
 
 DEFAULT_OUTPUT = os.path.join(_ROOT, "bench", "results", "ndpe_node.json")
-SHIPPED = os.path.join(_ROOT, "models", "ndpe.pt")
+#: The direct-regression model (the baseline beside the shipped keypoint estimator, bench/bench_ndpe.py).
+SHIPPED = os.path.join(_ROOT, "models", "ndpe_regression.pt")
 DEFAULT_BACKBONES = "vgg19,vgg19:int8,resnet_lite,mobilenet_lite"
 #: ``--backbones`` variants: NAME (float), NAME:int8 (backbone and head int8), NAME:int8-backbone
 #: (the head left fp32); the value is the calibration's ``head``.
@@ -566,9 +567,9 @@ def main() -> int:
     p.add_argument("--backbones", default=DEFAULT_BACKBONES,
                    help="random-init backbones; NAME:int8 = calibrated for int8 (JSON key NAME_int8), "
                         "NAME:int8-backbone = the same with the head left fp32 [%(default)s]")
-    p.add_argument("--no-shipped", action="store_true", help="leave out models/ndpe.pt even if it exists")
+    p.add_argument("--no-shipped", action="store_true", help="leave out models/ndpe_regression.pt even if it exists")
     p.add_argument("--no-shipped-int8", action="store_true",
-                   help="leave out shipped_int8 (models/ndpe.pt calibrated for int8 on simulator frames)")
+                   help="leave out shipped_int8 (models/ndpe_regression.pt calibrated for int8 on simulator frames)")
     p.add_argument("--int8-images", type=int, default=64,
                    help="simulator frames the int8 variants are calibrated on [%(default)s]")
     p.add_argument("--size", type=int, default=224, help="input size of the random-init checkpoints [%(default)s]")
@@ -653,13 +654,13 @@ def main() -> int:
         if os.path.exists(SHIPPED) and not args.no_shipped:
             info = _child(["--describe", SHIPPED])
             preprocess["shipped"] = info.pop("preprocess", None)
-            info.update(weights="models/ndpe.pt")
+            info.update(weights="models/ndpe_regression.pt")
             models.append(("shipped", SHIPPED, info))
             if not args.no_shipped_int8:
                 path = os.path.join(tmp, "shipped_int8.pt")
                 info = _child(["--quantize", SHIPPED, path, str(args.int8_images)])
                 preprocess["shipped_int8"] = info.pop("preprocess", None)
-                info.update(weights="models/ndpe.pt", int8_calibration="%d simulator frames" % args.int8_images)
+                info.update(weights="models/ndpe_regression.pt", int8_calibration="%d simulator frames" % args.int8_images)
                 models.append(("shipped_int8", path, info))
         for label, path, info in models:
             by_feed: Dict[str, Dict[str, Any]] = {}

@@ -32,21 +32,12 @@ import cv2
 import numpy as np
 import torch
 
+from usv_docking.dataset.keypoint_frames import load_frames
 from usv_docking.dock_model import DockModel, load_dock_model
 from usv_docking.ndpe.checkpoint import read_checkpoint_file, save_checkpoint
 from usv_docking.ndpe.keypoint_model import STRIDE, KeypointNet, heat_targets, keypoint_loss
 
 __all__ = ["load_frames", "mirror_permutation", "Batcher", "train", "main"]
-
-
-def load_frames(paths: Sequence[str]) -> Dict[str, np.ndarray]:
-    """Concatenate frame sets (``.npz`` from :func:`usv_docking.sim.keypoint_data.generate`)."""
-    keys = ("image", "keypoints", "visible", "pose", "condition", "lens", "scene")
-    parts = []
-    for p in paths:
-        with np.load(p) as z:
-            parts.append({k: z[k] for k in keys})
-    return {k: np.concatenate([q[k] for q in parts]) for k in keys}
 
 
 def mirror_permutation(dock: DockModel) -> np.ndarray:

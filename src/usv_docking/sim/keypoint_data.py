@@ -34,6 +34,7 @@ from typing import Dict, List, Optional, Sequence
 import cv2
 import numpy as np
 
+from usv_docking.dataset.keypoint_frames import CONDITIONS, fingerprint
 from usv_docking.dock_model import DockModel, load_dock_model
 from usv_docking.fisheye import T265_CALIBRATION, FisheyeCamera
 from usv_docking.geometry import Pose2D, Transform3D
@@ -42,12 +43,11 @@ from usv_docking.sim.config import load_boat_config, load_world_config
 from usv_docking.sim.render import Renderer
 from usv_docking.sim.world import Scene
 
-__all__ = ["CONDITIONS", "FrameSpec", "jitter_lens", "render_scene", "generate", "TRAIN_SEED_BASE",
+__all__ = ["CONDITIONS", "fingerprint", "FrameSpec", "jitter_lens", "render_scene", "generate", "TRAIN_SEED_BASE",
            "HELDOUT_SEED_BASE", "DEV_SEED_BASE", "scene_seeds"]
 
-CONDITIONS = ("clear", "low_sun", "fog", "rain", "dark", "bright", "occlusion", "dark_dock", "no_dock", "away")
-#: Probability of each condition in a generated set (same order as CONDITIONS).
-CONDITION_WEIGHTS = (0.34, 0.07, 0.07, 0.07, 0.06, 0.06, 0.07, 0.06, 0.10, 0.10)
+#: Probability of each condition in a generated set (the order of CONDITIONS; none is ``recorded``).
+CONDITION_WEIGHTS = (0.34, 0.07, 0.07, 0.07, 0.06, 0.06, 0.07, 0.06, 0.10, 0.10, 0.0)
 
 #: Scene seeds: training draws from 100000 up, the development (validation) set from
 #: 200000 up, the held-out set from 900000 up; no range can reach another.
@@ -254,19 +254,6 @@ SETS = {
     "dev": ("dev", 24, 40),
     "heldout": ("heldout", 56, 50),
 }
-
-
-def fingerprint(data: Dict[str, np.ndarray]) -> str:
-    """sha256 (16 hex) over the images, keypoints, visibility, poses, conditions and lenses of a frame set."""
-    import hashlib
-
-    h = hashlib.sha256()
-    for k in ("image", "keypoints", "visible", "pose", "condition", "lens", "scene"):
-        a = np.ascontiguousarray(data[k])
-        h.update(k.encode())
-        h.update(str(a.dtype).encode() + str(a.shape).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()[:16]
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
