@@ -64,6 +64,10 @@ FORMAT = "usv_docking.ndpe_keypoints/1"
 DEFAULT_MOUNT = CameraMount(0.45, 0.0, 0.25)
 _PNP_DEFAULTS = {"score_threshold": 0.3, "min_keypoints": MIN_KEYPOINTS, "max_rms_px": 4.0,
                  "min_pixel_sigma": 0.7, "cov_scale": 1.0}
+#: A first pass whose detections span less than this [px, full frame] takes a second look at a
+#: full-resolution crop of ZOOM_CROP (rows, columns) around them (:meth:`KeypointEstimator.zoomed`).
+ZOOM_MAX_SPAN = 200.0
+ZOOM_CROP = (288, 320)
 #: How far camera_info may stray from the calibration the model was trained around.
 _CAMERA_TOLERANCE = {"f": 0.15, "c": 40.0}
 
@@ -207,17 +211,23 @@ class KeypointEstimator:
         self.net = net.eval().to(memory_format=torch.channels_last)
         self._h = int(round(self.camera.height * self.scale))
         self._w = int(round(self.camera.width * self.scale))
-        self._fwd = self.net
-        self.jit = False
-        if jit:
-            x = torch.zeros((1, 1, self._h, self._w)).contiguous(memory_format=torch.channels_last)
-            try:
-                with torch.no_grad(), warnings.catch_warnings():
-                    warnings.simplefilter("ignore", DeprecationWarning)
-                    self._fwd = torch.jit.freeze(torch.jit.trace(self.net, x))
-                self.jit = True
-            except (RuntimeError, torch.jit.Error):  # keep working, just slower
-                self._fwd = self.net
+        self.zoom = True
+        self._fwd_zoom = None
+        self.jit = bool(jit)
+        self._fwd = self._trace((self._h, self._w))
+
+    def _trace(self, hw):
+        """The network traced and frozen for input size ``hw`` (the eager one if that fails or jit is off)."""
+        if not self.jit:
+            return self.net
+        x = torch.zeros((1, 1) + tuple(hw)).contiguous(memory_format=torch.channels_last)
+        try:
+            with torch.no_grad(), warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                return torch.jit.freeze(torch.jit.trace(self.net, x))
+        except (RuntimeError, torch.jit.Error):  # keep working, just slower
+            return self.net
 
     @classmethod
     def load(cls, path: str, device: str = "cpu", jit: bool = True, num_threads: Optional[int] = None,
@@ -281,15 +291,45 @@ class KeypointEstimator:
             raise PreprocessError("black, saturated or flat frame (mean %.0f, std %.1f): no estimate" % (m, s))
         return cv2.resize(a, (self._w, self._h), interpolation=cv2.INTER_AREA)
 
-    def keypoints(self, small: np.ndarray):
-        """Keypoint pixels (K, 2) in the full frame and scores (K,) for a resized frame."""
-        x = torch.from_numpy(small).float().div_(255.0).sub_(self.mean).div_(self.std)
+    def _net(self, img: np.ndarray, fwd) -> tuple:
+        """The network on one uint8 image: keypoint pixels (K, 2) in that image and scores (K,)."""
+        x = torch.from_numpy(np.ascontiguousarray(img)).float().div_(255.0).sub_(self.mean).div_(self.std)
         x = x[None, None].contiguous(memory_format=torch.channels_last)
         with torch.inference_mode():
-            heat, off = self._fwd(x)
+            heat, off = fwd(x)
         px, score = decode(heat, off)
-        full = (px[0] + 0.5) / self.scale - 0.5
-        return full, score[0]
+        return px[0], score[0]
+
+    def keypoints(self, small: np.ndarray):
+        """Keypoint pixels (K, 2) in the full frame and scores (K,) for a resized frame."""
+        px, score = self._net(small, self._fwd)
+        return (px + 0.5) / self.scale - 0.5, score
+
+    def zoomed(self, image: np.ndarray, px: np.ndarray, score: np.ndarray):
+        """A second look at a small (far) dock: the network on a full-resolution crop around it.
+
+        The network sees a dock at distance d in the full-resolution crop as it would see one at
+        d * scale in a resized frame, which it has learnt; the keypoints come back in full-frame
+        pixels with twice the resolution. Used when the first pass's detections span less than
+        ``ZOOM_MAX_SPAN`` px; returns (px, score) unchanged otherwise.
+        """
+        det = score >= self.pnp["score_threshold"]
+        if det.sum() < 3:
+            return px, score
+        lo, hi = px[det].min(axis=0), px[det].max(axis=0)
+        if np.any(hi - lo > ZOOM_MAX_SPAN):
+            return px, score
+        ch, cw = ZOOM_CROP
+        H, W = image.shape
+        c = (lo + hi) / 2.0
+        x0 = int(np.clip(round(c[0] - cw / 2), 0, W - cw))
+        y0 = int(np.clip(round(c[1] - ch / 2), 0, H - ch))
+        if self._fwd_zoom is None:
+            self._fwd_zoom = self._trace((ch, cw))
+        pz, sz = self._net(image[y0:y0 + ch, x0:x0 + cw], self._fwd_zoom)
+        if (sz >= self.pnp["score_threshold"]).sum() < det.sum():
+            return px, score
+        return pz + [x0, y0], sz
 
     def predict(self, image: np.ndarray, encoding: Optional[str] = None) -> Optional[Estimate]:
         """The dock in base_link from one frame, or None when the dock is not seen well enough.
@@ -300,6 +340,8 @@ class KeypointEstimator:
         small = self._prepare(image, encoding)
         t1 = time.perf_counter()
         px, score = self.keypoints(small)
+        if self.zoom:
+            px, score = self.zoomed(np.asarray(image), px, score)
         t2 = time.perf_counter()
         p = self.pnp
         w = np.where(score >= p["score_threshold"], score, 0.0)
@@ -327,7 +369,8 @@ def run_on_frames(est: KeypointEstimator, frames: Mapping[str, np.ndarray], limi
                   progress: bool = False):
     """Estimates for labelled frames (each with its own lens): list of Estimate-or-None, in order.
 
-    The frames are already at the network's input size, so the resize step is skipped.
+    Full-resolution frames go through :meth:`KeypointEstimator.predict`, exactly what the node
+    runs; frames stored at the network's input size skip the resize and the zoomed second look.
     """
     from tqdm import tqdm  # heavy optional import, only for the progress bar
 
@@ -335,7 +378,14 @@ def run_on_frames(est: KeypointEstimator, frames: Mapping[str, np.ndarray], limi
     out = []
     for i in tqdm(range(n), disable=not progress, mininterval=5.0, desc="frames"):
         est.camera = _frame_camera(frames["lens"][i])
-        px, score = est.keypoints(frames["image"][i])
+        img = frames["image"][i]
+        if img.shape == (est.camera.height, est.camera.width):
+            try:
+                out.append(est.predict(img))
+            except PreprocessError:
+                out.append(None)
+            continue
+        px, score = est.keypoints(img)
         p = est.pnp
         w = np.where(score >= p["score_threshold"], score, 0.0)
         res = None

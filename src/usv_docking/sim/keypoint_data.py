@@ -247,12 +247,14 @@ def generate(path: str, seeds: Sequence[int], frames_per_scene: int, scale: floa
     return data
 
 
-#: The named frame sets: (seed split, scenes, frames per scene). ``heldout`` is the fixed
-#: held-out set of ``make bench-ndpe``; nothing is ever trained or tuned on it.
+#: The named frame sets: (seed split, scenes, frames per scene, image scale). ``heldout`` is the
+#: fixed held-out set of ``make bench-ndpe``; nothing is ever trained or tuned on it. Training
+#: frames are stored at the network's input size; dev and held-out at the camera's full 848 x 800,
+#: so they are scored through exactly what the node runs.
 SETS = {
-    "train": ("train", 240, 60),
-    "dev": ("dev", 24, 40),
-    "heldout": ("heldout", 56, 50),
+    "train": ("train", 240, 60, 0.5),
+    "dev": ("dev", 24, 40, 1.0),
+    "heldout": ("heldout", 56, 50, 1.0),
 }
 
 
@@ -268,10 +270,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--frames-per-scene", type=int, help="default: the set's")
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args(argv)
-    split, n, fps = SETS[a.name]
+    split, n, fps, scale = SETS[a.name]
     n = a.scenes or n
     seeds = scene_seeds(split, a.first_scene + n)[a.first_scene:]
-    data = generate(a.out, seeds, a.frames_per_scene or fps, workers=a.workers)
+    data = generate(a.out, seeds, a.frames_per_scene or fps, scale=scale, workers=a.workers)
     print("ndpe_keypoint_data: %s: %d frames from %d scenes (seeds %d-%d), fingerprint %s -> %s"
           % (a.name, len(data["image"]), len(seeds), seeds[0], seeds[-1], fingerprint(data), a.out))
     return 0
