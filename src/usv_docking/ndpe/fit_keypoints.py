@@ -206,9 +206,12 @@ def train(frames: Dict[str, np.ndarray], out: str, dock: DockModel, steps: Optio
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog="ndpe_train_keypoints", description=__doc__.splitlines()[0])
-    ap.add_argument("frames", nargs="+", help="training frame sets (.npz from ndpe_keypoint_data)")
-    ap.add_argument("--dev", required=True, help="development frames (.npz): calibrates the covariance")
+    ap.add_argument("frames", nargs="*", help="training frame sets (.npz from ndpe_keypoint_data)")
+    ap.add_argument("--dev", required=True, help="development frames (.npz): the gates and the covariance scale "
+                                                 "are tuned on them")
     ap.add_argument("--out", required=True, help="output estimator checkpoint (.pt)")
+    ap.add_argument("--tune", metavar="CKPT", help="only tune CKPT's gates and covariance scale on --dev, "
+                                                   "write --out")
     ap.add_argument("--minutes", type=float, default=60.0, help="training time budget [min] (default 60)")
     ap.add_argument("--steps", type=int, help="exact number of steps instead of --minutes")
     ap.add_argument("--batch", type=int, default=16)
@@ -219,8 +222,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--resume", action="store_true", help="continue OUT.train.pt")
     ap.add_argument("--dock", help="dock model (default config/dock.yaml)")
     a = ap.parse_args(argv)
-    from usv_docking.ndpe.keypoint_estimator import build_checkpoint, calibrate  # the rollout side
+    from usv_docking.ndpe.keypoint_estimator import build_checkpoint, calibrate, validate  # the rollout side
 
+    if a.tune:
+        ckpt = calibrate(validate(read_checkpoint_file(a.tune), a.tune), load_frames([a.dev]), progress=True)
+        save_checkpoint(ckpt, a.out)
+        print("ndpe_train_keypoints: tuned %s on %s: %s -> %s" % (a.tune, a.dev, ckpt["pnp"], a.out))
+        return 0
+    if not a.frames:
+        ap.error("training frame sets are needed (or --tune CKPT)")
     dock = load_dock_model(a.dock)
     frames = load_frames(a.frames)
     res = train(frames, a.out, dock, steps=a.steps, minutes=a.minutes, batch=a.batch, lr=a.lr, width=a.width,
@@ -230,8 +240,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                                           "n_frames": int(len(frames["image"])),
                                                           "steps": res["steps"], "batch": a.batch, "lr": a.lr,
                                                           "width": a.width})
-    ckpt = calibrate(ckpt, dev)
+    ckpt = calibrate(ckpt, dev, progress=True)
     save_checkpoint(ckpt, a.out)
-    print("ndpe_train_keypoints: wrote %s (%s), cov_scale %.3f" % (a.out, ckpt["model_id"],
-                                                                   ckpt["pnp"]["cov_scale"]))
+    print("ndpe_train_keypoints: wrote %s (%s), gates and covariance scale %s" % (a.out, ckpt["model_id"],
+                                                                                 ckpt["pnp"]))
     return 0

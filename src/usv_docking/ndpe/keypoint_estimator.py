@@ -31,7 +31,8 @@ Checkpoint (``format: usv_docking.ndpe_keypoints/1``), plain types and tensors
     camera          the calibration it was trained around (width, height, fx, fy, cx, cy, distortion, fov_deg)
     mount           base_T_optical: {"R": 3x3, "t": 3}
     input           {"scale": 0.5, "mean": 0.45, "std": 0.25}
-    pnp             {"score_threshold", "min_keypoints", "max_rms_px", "min_pixel_sigma", "cov_scale"}
+    pnp             {"score_threshold", "min_keypoints", "max_rms_px", "min_inlier_fraction",
+                     "min_pixel_sigma", "cov_scale"}: the gates and the covariance scale, tuned on dev frames
     train, metrics  how it was trained; development-set figures
 """
 
@@ -63,7 +64,7 @@ FORMAT = "usv_docking.ndpe_keypoints/1"
 #: The bow mount of sim_boat.yaml / frames.yaml: 0.45 m ahead of base_link, 0.25 m up, level.
 DEFAULT_MOUNT = CameraMount(0.45, 0.0, 0.25)
 _PNP_DEFAULTS = {"score_threshold": 0.3, "min_keypoints": MIN_KEYPOINTS, "max_rms_px": 4.0,
-                 "min_pixel_sigma": 0.7, "cov_scale": 1.0}
+                 "min_pixel_sigma": 0.7, "cov_scale": 1.0, "min_inlier_fraction": 0.0}
 #: A first pass whose detections span less than this [px, full frame] takes a second look at a
 #: full-resolution crop of ZOOM_CROP (rows, columns) around them (:meth:`KeypointEstimator.zoomed`).
 ZOOM_MAX_SPAN = 200.0
@@ -146,7 +147,10 @@ def validate(ckpt: Any, path: str) -> Dict[str, Any]:
     _num(ckpt["input"], "mean", 0.0, 1.0, path, "input")
     _num(ckpt["input"], "std", 1e-3, 1.0, path, "input")
     for k, (lo, hi) in {"score_threshold": (0.0, 1.0), "min_keypoints": (4, 256), "max_rms_px": (0.1, 100.0),
-                        "min_pixel_sigma": (0.01, 100.0), "cov_scale": (1e-4, 1e4)}.items():
+                        "min_pixel_sigma": (0.01, 100.0), "cov_scale": (1e-4, 1e4),
+                        "min_inlier_fraction": (0.0, 1.0)}.items():
+        if k == "min_inlier_fraction" and isinstance(ckpt["pnp"], Mapping) and k not in ckpt["pnp"]:
+            continue  # optional: 0 (no such gate)
         _num(ckpt["pnp"], k, lo, hi, path, "pnp")
     if not isinstance(ckpt["model_state"], Mapping) or not all(
             isinstance(v, torch.Tensor) for v in ckpt["model_state"].values()):
@@ -343,20 +347,38 @@ class KeypointEstimator:
         if self.zoom:
             px, score = self.zoomed(np.asarray(image), px, score)
         t2 = time.perf_counter()
-        p = self.pnp
-        w = np.where(score >= p["score_threshold"], score, 0.0)
-        res = None
-        if int((w > 0).sum()) >= int(p["min_keypoints"]):
-            res = solve_dock_pose(self.camera, self.base_T_optical, self.points, px, w,
-                                  min_pixel_sigma=p["min_pixel_sigma"], cov_scale=p["cov_scale"])
+        res = self.solve(px, score)
         t3 = time.perf_counter()
-        if res is None or res.rms_px > p["max_rms_px"] or int(res.inliers.sum()) < int(p["min_keypoints"]):
+        if res is None:
             return None
         info = {"model_id": self.model_id, "mc_samples": 0,
                 "std": tuple(float(v) for v in np.sqrt(np.maximum(np.diag(res.cov), 0.0))),
                 "preprocess_s": t1 - t0, "model_s": t2 - t1, "pnp_s": t3 - t2,
                 "keypoints": px, "scores": score, "inliers": res.inliers, "rms_px": res.rms_px}
         return Estimate(float(res.pose[0]), float(res.pose[1]), float(res.pose[2]), res.cov, info)
+
+
+    def solve(self, px: np.ndarray, score: np.ndarray, pnp: Optional[Mapping[str, float]] = None):
+        """The PnP fit of detections under the checkpoint's gates (or ``pnp``): a PnpResult, or None.
+
+        Gates: at least ``min_keypoints`` detections above ``score_threshold``, a fit with at least
+        ``min_keypoints`` inliers that are at least ``min_inlier_fraction`` of the detections, and
+        an RMS residual over the inliers of at most ``max_rms_px``.
+        """
+        p = self.pnp if pnp is None else pnp
+        w = np.where(score >= p["score_threshold"], score, 0.0)
+        n_det = int((w > 0).sum())
+        if n_det < int(p["min_keypoints"]):
+            return None
+        res = solve_dock_pose(self.camera, self.base_T_optical, self.points, px, w,
+                              min_pixel_sigma=p["min_pixel_sigma"], cov_scale=p["cov_scale"])
+        if res is None:
+            return None
+        n_in = int(res.inliers.sum())
+        if res.rms_px > p["max_rms_px"] or n_in < int(p["min_keypoints"]) \
+                or n_in < p.get("min_inlier_fraction", 0.0) * n_det:
+            return None
+        return res
 
 
 def _frame_camera(lens_row: np.ndarray) -> FisheyeCamera:
@@ -386,13 +408,8 @@ def run_on_frames(est: KeypointEstimator, frames: Mapping[str, np.ndarray], limi
                 out.append(None)
             continue
         px, score = est.keypoints(img)
-        p = est.pnp
-        w = np.where(score >= p["score_threshold"], score, 0.0)
-        res = None
-        if int((w > 0).sum()) >= int(p["min_keypoints"]):
-            res = solve_dock_pose(est.camera, est.base_T_optical, est.points, px, w,
-                                  min_pixel_sigma=p["min_pixel_sigma"], cov_scale=p["cov_scale"])
-        if res is None or res.rms_px > p["max_rms_px"] or int(res.inliers.sum()) < int(p["min_keypoints"]):
+        res = est.solve(px, score)
+        if res is None:
             out.append(None)
         else:
             out.append(Estimate(float(res.pose[0]), float(res.pose[1]), float(res.pose[2]), res.cov,
@@ -401,23 +418,91 @@ def run_on_frames(est: KeypointEstimator, frames: Mapping[str, np.ndarray], limi
     return out
 
 
-def calibrate(ckpt: Dict[str, Any], dev: Mapping[str, np.ndarray], limit: int = 1200) -> Dict[str, Any]:
-    """Set ``pnp.cov_scale`` from development frames: the median of e_i^2 / C_ii over the axes is chi2(1)'s."""
-    est = KeypointEstimator(ckpt, jit=False)
-    est.pnp["cov_scale"] = 1.0
-    outs = run_on_frames(est, dev, limit)
-    ratios = []
-    for i, e in enumerate(outs):
-        if e is None:
-            continue
-        truth = dev["pose"][i]
-        err = np.array([e.x - truth[0], e.y - truth[1], math.atan2(math.sin(e.yaw - truth[2]),
-                                                                   math.cos(e.yaw - truth[2]))])
-        ratios.extend(err ** 2 / np.maximum(np.diag(e.cov), 1e-12))
+#: The gates ``calibrate`` chooses among on the development frames.
+TUNE_GRID = {"score_threshold": (0.3, 0.4, 0.5), "max_rms_px": (1.0, 1.5, 2.0, 3.0, 4.0),
+             "min_inlier_fraction": (0.0, 0.6, 0.8), "min_keypoints": (5, 6, 8)}
+
+
+def _detections(est: KeypointEstimator, frames: Mapping[str, np.ndarray], i: int):
+    """The network's keypoints for frame ``i`` through the node's path (zoom included where full size)."""
+    est.camera = _frame_camera(frames["lens"][i])
+    img = frames["image"][i]
+    if img.shape == (est.camera.height, est.camera.width):
+        try:
+            small = est._prepare(img, None)
+        except PreprocessError:
+            return None
+        px, score = est.keypoints(small)
+        return est.zoomed(img, px, score) if est.zoom else (px, score)
+    return est.keypoints(img)
+
+
+def calibrate(ckpt: Dict[str, Any], dev: Mapping[str, np.ndarray], limit: int = 2000,
+              progress: bool = False) -> Dict[str, Any]:
+    """Tune the gates and the covariance scale on development frames (never the held-out ones).
+
+    For every combination in :data:`TUNE_GRID` the development frames are fitted; a combination
+    is admissible when none of its estimates is confidently wrong (position sigma < 0.5 m with an
+    error over 1 m, or any estimate on a frame without the dock) after its own covariance scale
+    (the median of e_i^2 / C_ii over the axes set to chi2(1)'s, 0.455). Of those, the one that
+    answers the most frames with the dock in view wins (ties: the lower position RMSE).
+    """
+    from tqdm import tqdm  # heavy optional import, only for the progress bar
+
+    est = KeypointEstimator(ckpt, jit=True)
+    n = min(limit, len(dev["image"]))
+    visible = np.asarray(dev["visible"][:n]).any(axis=1)
+    dets = [_detections(est, dev, i) for i in tqdm(range(n), disable=not progress, mininterval=5.0, desc="dev")]
+    best = None
+    for thr in TUNE_GRID["score_threshold"]:
+        fits = []
+        for i in range(n):
+            if dets[i] is None:
+                fits.append(None)
+                continue
+            est.camera = _frame_camera(dev["lens"][i])
+            px, score = dets[i]
+            w = np.where(score >= thr, score, 0.0)
+            n_det = int((w > 0).sum())
+            r = None
+            if n_det >= 5:
+                r = solve_dock_pose(est.camera, est.base_T_optical, est.points, px, w,
+                                    min_pixel_sigma=est.pnp["min_pixel_sigma"], cov_scale=1.0)
+            fits.append(None if r is None else (r, n_det))
+        for rms in TUNE_GRID["max_rms_px"]:
+            for frac in TUNE_GRID["min_inlier_fraction"]:
+                for kmin in TUNE_GRID["min_keypoints"]:
+                    acc = [i for i, f in enumerate(fits) if f is not None and f[0].rms_px <= rms
+                           and f[0].inliers.sum() >= kmin and f[0].inliers.sum() >= frac * f[1]]
+                    ratios, err_pos, wrong_far, sig = [], [], [], []
+                    for i in acc:
+                        r = fits[i][0]
+                        t = dev["pose"][i]
+                        e = np.array([r.pose[0] - t[0], r.pose[1] - t[1],
+                                      math.atan2(math.sin(r.pose[2] - t[2]), math.cos(r.pose[2] - t[2]))])
+                        if visible[i]:
+                            ratios.extend(e ** 2 / np.maximum(np.diag(r.cov), 1e-12))
+                            err_pos.append(math.hypot(e[0], e[1]))
+                        sig.append(math.sqrt(max(np.linalg.eigvalsh(r.cov[:2, :2])[-1], 0.0)))
+                    if not ratios:
+                        continue
+                    scale = float(np.clip(np.median(ratios) / 0.4549, 1e-3, 1e3))
+                    wrong = sum(1 for i, sg in zip(acc, sig) if sg * math.sqrt(scale) < 0.5
+                                and (not visible[i] or math.hypot(fits[i][0].pose[0] - dev["pose"][i][0],
+                                                                  fits[i][0].pose[1] - dev["pose"][i][1]) > 1.0))
+                    answered = sum(1 for i in acc if visible[i])
+                    rmse = math.sqrt(float(np.mean(np.square(err_pos))))
+                    key = (wrong == 0, answered, -rmse)
+                    if best is None or key > best[0]:
+                        best = (key, {"score_threshold": thr, "max_rms_px": rms, "min_inlier_fraction": frac,
+                                      "min_keypoints": kmin, "cov_scale": scale},
+                                {"dev_answered": answered, "dev_dock_frames": int(visible.sum()),
+                                 "dev_confident_wrong": wrong, "dev_pos_rmse_m": rmse})
+    est.camera = est.trained_camera
     ck = dict(ckpt)
     ck["pnp"] = dict(ckpt["pnp"])
-    if ratios:
-        ck["pnp"]["cov_scale"] = float(np.clip(np.median(ratios) / 0.4549, 1e-3, 1e3))
-    ck["metrics"] = dict(ckpt.get("metrics") or {}, dev_frames=int(len(outs)),
-                         dev_estimates=int(sum(o is not None for o in outs)))
+    ck["metrics"] = dict(ckpt.get("metrics") or {}, dev_frames=int(n))
+    if best is not None:
+        ck["pnp"].update(best[1])
+        ck["metrics"].update(best[2])
     return ck
