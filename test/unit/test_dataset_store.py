@@ -474,6 +474,78 @@ def test_a_meta_yaml_that_is_not_utf8_is_one_clear_error(tmp_path, capsys):
     assert meta_path in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("text, words", [
+    # Found by the dataset fuzz target (issue 21): a RecursionError (and seconds of PyYAML's
+    # quadratic scanner) escaped the reader, dataset_check, the repair and the writer.
+    ("format: usv_docking.dataset/1\nextra: " + "[" * 10000 + "]" * 10000 + "\n", "deeper than 32"),
+    ("format: usv_docking.dataset/1\nextra:\n" + "".join("  " * (i + 1) + "k%d:\n" % i for i in range(400)),
+     "deeper than 32"),
+    # ... and an OverflowError: int(.inf).
+    ("format: usv_docking.dataset/1\nimage: {width: .inf, height: 60}\ndock_pose: {x: 0, y: 0, yaw: 0}\n",
+     "bad value"),
+])
+def test_a_hostile_meta_yaml_is_one_clear_error(tmp_path, text, words):
+    path = str(tmp_path / "data" / "scene_000")
+    write_scene(path, 2)
+    with open(os.path.join(path, "meta.yaml"), "w") as f:
+        f.write(text)
+    t0 = time.monotonic()
+    scene = load_scene(path)
+    assert [i.kind for i in scene.issues] == ["meta"] and words in scene.issues[0].message
+    with pytest.raises(DatasetError, match=words):
+        SceneWriter(path)
+    assert store.main([str(tmp_path / "data"), "--repair"]) == 1
+    assert time.monotonic() - t0 < 5.0
+
+
+def test_an_oversized_meta_yaml_is_refused(tmp_path):
+    path = str(tmp_path / "scene_000")
+    write_scene(path, 1)
+    with open(os.path.join(path, "meta.yaml"), "a") as f:
+        f.write("# " + "x" * store.MAX_META_BYTES + "\n")
+    with pytest.raises(DatasetError, match="more than"):
+        SceneWriter(path)
+
+
+def test_a_nul_in_the_header_is_a_dataset_error(tmp_path):
+    # Python 3.8's csv raises "line contains NUL" (3.11 reads it): a csv.Error escaped the reader and
+    # the writer's resume on the boat.
+    path = str(tmp_path / "scene_000")
+    write_scene(path, 1)
+    table = os.path.join(path, "labels.csv")
+    with open(table, "rb") as f:
+        data = f.read()
+    with open(table, "wb") as f:
+        f.write(b"ind\x00ex" + data[len(b"index"):])
+    with pytest.raises(DatasetError, match="header"):
+        load_scene(path)
+    with pytest.raises(DatasetError, match="header"):
+        SceneWriter(path)
+
+
+def test_a_scene_whose_images_folder_is_a_file_is_not_resumed(tmp_path):
+    path = str(tmp_path / "scene_000")
+    write_scene(path, 2)
+    import shutil
+
+    shutil.rmtree(os.path.join(path, "images"))
+    with open(os.path.join(path, "images"), "w") as f:
+        f.write("not a folder\n")
+    with pytest.raises(DatasetError, match="not a folder"):
+        SceneWriter(path)
+
+
+def test_a_folder_named_like_an_image_is_no_orphan_after_a_repair(tmp_path):
+    root = str(tmp_path / "data")
+    path = os.path.join(root, "scene_000")
+    write_scene(path, 3)
+    img = os.path.join(path, "images", "000001.png")
+    os.remove(img)
+    os.makedirs(img)
+    assert store.main([root]) == 1  # its row: missing image
+    assert store.main([root, "--repair"]) == 0  # the row dropped; the folder is not an image
+
+
 def test_unusable_tables(tmp_path):
     path = str(tmp_path / "data" / "scene_000")
     write_scene(path, 2)

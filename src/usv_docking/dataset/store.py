@@ -160,6 +160,12 @@ _NONNEGATIVE_COLUMNS = ("speed", "distance")
 DEFAULT_PNG_LEVEL = 1
 
 _IMAGE_RE = re.compile(r"^(\d{6,})\.png$")
+#: Largest meta.yaml read [bytes]; a scene's is about 1 KiB, plus ~0.2 KiB per repair.
+MAX_META_BYTES = 1 << 20
+#: Deepest nesting of mappings and lists read from meta.yaml; the writer's is 3. PyYAML's pure
+#: Python composer recurses per level (RecursionError near 300, the C one crashes the process) and
+#: its scanner is quadratic in the depth of flow collections, so deeper text is refused first.
+MAX_META_DEPTH = 32
 _TMP_SUFFIX = ".tmp"
 
 
@@ -548,7 +554,7 @@ class SceneMeta:
                 repairs=d.get("repairs") or [],
                 extra=d.get("extra") or {},
             )
-        except (TypeError, ValueError) as e:
+        except (TypeError, ValueError, OverflowError) as e:  # OverflowError: int(.inf)
             raise DatasetError("meta.yaml has a bad value: %s" % e) from e
 
     def compatible_with(self, other: "SceneMeta", tol: float = 1e-9) -> Optional[str]:
@@ -588,12 +594,17 @@ def _read_meta(scene_dir: str) -> SceneMeta:
             raw = f.read()
     except OSError as e:
         raise DatasetError("%s: cannot read: %s" % (path, e)) from e
+    if len(raw) > MAX_META_BYTES:
+        raise DatasetError("%s: %d bytes, more than the %d a meta.yaml may have" % (path, len(raw), MAX_META_BYTES))
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as e:
         line = raw.count(b"\n", 0, e.start) + 1
         raise DatasetError("%s:%d: not UTF-8 text (byte 0x%02x at offset %d)" % (path, line, raw[e.start], e.start)) from e
     try:
+        depth = _yaml_depth(text, MAX_META_DEPTH)
+        if depth > MAX_META_DEPTH:
+            raise DatasetError("%s: nests mappings or lists deeper than %d levels" % (path, MAX_META_DEPTH))
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
@@ -603,6 +614,38 @@ def _read_meta(scene_dir: str) -> SceneMeta:
         return SceneMeta.from_dict(data)
     except DatasetError as e:
         raise DatasetError("%s: %s" % (path, e)) from e
+
+
+_FLOW_BRACKETS = re.compile(r"[\[\]{}]")
+
+
+def _yaml_depth(text: str, limit: int) -> int:
+    """How deep ``text``'s collections nest, as far as it tells past ``limit``.
+
+    First the brackets of flow collections, counted without parsing (a bracket inside a string
+    counts too, so text with more than ``limit`` unclosed ones is refused), as PyYAML's scanner
+    would spend quadratic time on them; then the block structure from PyYAML's event stream,
+    which neither recurses nor builds anything.
+
+    :raises yaml.YAMLError: not valid YAML (found as far as it read).
+    """
+    depth = deepest = 0
+    for m in _FLOW_BRACKETS.finditer(text):
+        depth = depth + 1 if m.group() in "[{" else max(0, depth - 1)
+        if depth > deepest:
+            deepest = depth
+            if deepest > limit:
+                return deepest
+    depth = deepest = 0
+    for event in yaml.parse(text, Loader=yaml.SafeLoader):
+        if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+            depth += 1
+            deepest = max(deepest, depth)
+            if deepest > limit:
+                break
+        elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+            depth -= 1
+    return deepest
 
 
 def _write_meta(scene_dir: str, meta: SceneMeta) -> None:
@@ -693,7 +736,10 @@ class _Header(NamedTuple):
 
 
 def _parse_header(line: str, path: str) -> _Header:
-    names = next(csv.reader([line]))
+    try:
+        names = next(csv.reader([line]))
+    except csv.Error as e:  # Python < 3.11: "line contains NUL"
+        raise DatasetError("%s:1: header is not CSV: %s" % (path, e)) from e
     names = [n.strip() for n in names]
     if len(set(names)) != len(names):
         raise DatasetError("%s:1: duplicate column names in header %r" % (path, names))
@@ -1287,7 +1333,11 @@ class SceneWriter:
     def _open(self, meta: Optional[SceneMeta]) -> None:
         table = os.path.join(self.path, LABELS_FILE)
         meta_path = os.path.join(self.path, META_FILE)
-        os.makedirs(os.path.join(self.path, IMAGES_DIR), exist_ok=True)
+        images = os.path.join(self.path, IMAGES_DIR)
+        for p, what in ((images, "a folder"), (table, "a file"), (meta_path, "a file")):
+            if os.path.lexists(p) and not (os.path.isdir(p) if what == "a folder" else os.path.isfile(p)):
+                raise DatasetError("%s: %s is not %s: cannot continue this scene" % (self.path, p, what))
+        os.makedirs(images, exist_ok=True)
         existing: Optional[SceneMeta] = _read_meta(self.path) if os.path.isfile(meta_path) else None
         if existing is None and meta is None:
             raise DatasetError("%s: a new scene needs a SceneMeta" % self.path)
@@ -1548,8 +1598,10 @@ def _orphan_images(scene: Scene) -> List[str]:
         m = re.match(r"^[^,]*,([^,]*)", i.raw)
         if m:
             referenced.add(os.path.normpath(m.group(1).strip()))
+    # Regular files only: what a repair moves aside (a folder of that name is not an image).
     return [
         n
         for n in sorted(os.listdir(images_dir))
         if _IMAGE_RE.match(n) and os.path.normpath(os.path.join(IMAGES_DIR, n)) not in referenced
+        and os.path.isfile(os.path.join(images_dir, n))
     ]
