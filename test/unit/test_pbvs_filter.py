@@ -564,3 +564,27 @@ def test_a_state_gone_non_finite_is_reset_and_reported():
     assert_finite_state(s)
     g.reset()
     assert g.state(0.0).state_resets == 1  # a safety counter: reset() keeps it
+
+
+def test_a_clock_that_goes_back_forgets_the_belief_instead_of_refusing_every_later_estimate():
+    # Issue 21, found by the filter fuzz target: one estimate taken while the clock read 1e15 (a glitch)
+    # made every later estimate "out_of_order" for good.
+    f, rng, t = initialised_filter(t0=1000.0)
+    glitch = 1e15
+    assert f.update(glitch, estimate(glitch - 0.05, rng)).outcome in ("accepted", "jump", "chi2")
+    outcomes = [f.update(t + i * DT, estimate(t + i * DT, rng)).outcome for i in range(1, 5)]
+    s = f.state(t + 4 * DT)
+    assert s.clock_resets == 1 and outcomes == ["pending", "pending", "initialised", "accepted"]
+    # Simulated time restarting at 0 (a bag looping): the same, and the counter survives reset().
+    f.reset()
+    assert f.update(0.5, estimate(0.5, rng)).outcome == "pending" and f.clock_resets == 2
+
+
+def test_a_clock_a_little_behind_is_no_jump():
+    # The estimate callback and the supervisor cycle read the clock on two threads; state() is a query.
+    f, rng, t = initialised_filter(t0=1000.0)
+    assert f.update(t + 0.5, estimate(t + 0.40, rng)).outcome == "accepted"
+    assert f.update(t + 0.45, estimate(t + 0.42, rng)).outcome == "accepted"
+    f.state(t + 100.0)
+    assert f.update(t + 0.6, estimate(t + 0.55, rng)).outcome == "accepted"
+    assert f.clock_resets == 0 and f.initialised

@@ -90,6 +90,13 @@ failure), the belief is forgotten (uninitialised, buffers cleared, counters
 kept, the stamp order forgotten), ``state_resets`` counts it and
 ``last_reason`` says why; the update returns the outcome ``reset``.
 
+A clock that goes back: a receipt time ``t`` of :meth:`DockFilter.update`
+more than :data:`CLOCK_BACK_TOLERANCE` before the latest one seen (simulated time restarting, a bag looping, a one-off glitch
+ahead) forgets the belief and the stamp order, as tf2 clears its buffer on a
+jump back in time; ``clock_resets`` counts it and ``last_reason`` says so.
+Without it, stamps taken before the jump would make every later estimate
+``out_of_order`` for good.
+
 No rospy: estimates are :class:`DockEstimate` (see
 :func:`estimate_from_msg` for the ROS message), times are float seconds.
 """
@@ -108,6 +115,7 @@ from usv_docking.geometry import GeometryError, Pose2D, wrap_angle
 
 __all__ = [
     "PbvsConfigError",
+    "CLOCK_BACK_TOLERANCE",
     "MAX_POSE_COORDINATE",
     "MAX_POSE_YAW",
     "MAX_COVARIANCE_SIGMA_POSITION",
@@ -157,6 +165,10 @@ MAX_POSE_COORDINATE = 1e4
 MAX_POSE_YAW = 100.0
 MAX_COVARIANCE_SIGMA_POSITION = 100.0
 MAX_COVARIANCE_SIGMA_YAW = math.pi
+
+#: How far a receipt time may fall behind the latest one before the clock counts as gone back [s]
+#: (an estimate's callback and the cycle read the clock on different threads: milliseconds apart).
+CLOCK_BACK_TOLERANCE = 1.0
 
 #: Rejections that say "this estimate disagrees with the belief" (recovery candidates).
 _BELIEF_REJECTS = ("jump", "chi2")
@@ -393,6 +405,8 @@ class FilterState(NamedTuple):
     last_reason: str
     #: times the belief was forgotten because the filter's own state became non-finite (since construction)
     state_resets: int = 0
+    #: times the belief and the stamp order were forgotten because the clock went back (since construction)
+    clock_resets: int = 0
 
 
 class _Meas(NamedTuple):
@@ -494,6 +508,9 @@ class DockFilter:
         #: Times the state became non-finite and the belief was forgotten, since construction
         #: (a safety counter: :meth:`reset` keeps it).
         self.state_resets = 0
+        #: Times the clock went back and the belief and stamp order were forgotten, since construction.
+        self.clock_resets = 0
+        self._latest_t: Optional[float] = None  # the latest receipt time an update saw
         self.reset()
 
     @classmethod
@@ -502,7 +519,7 @@ class DockFilter:
         return cls(config_from_mapping(FilterConfig, params, "filter"))
 
     def reset(self) -> None:
-        """Forget the belief, the buffers and the counters (but :attr:`state_resets`)."""
+        """Forget the belief, the buffers and the counters (but :attr:`state_resets` and :attr:`clock_resets`)."""
         self._forget_belief()
         self._last_stamp: Optional[float] = None
         self.accepted = 0
@@ -533,6 +550,22 @@ class DockFilter:
             return False
         with np.errstate(over="ignore", invalid="ignore"):
             return bool(np.all(np.isfinite(self._P_at(t))))
+
+    def _check_clock(self, t: float) -> bool:
+        """Note receipt time ``t``; True (and the belief and stamp order forgotten) if the clock went back."""
+        latest = self._latest_t
+        if not math.isfinite(t):
+            return False  # the estimate's own checks refuse it
+        if latest is not None and t < latest - CLOCK_BACK_TOLERANCE:
+            self._forget_belief()
+            self._last_stamp = None
+            self._latest_t = t
+            self.clock_resets += 1
+            self.last_reason = ("reset: the clock went back %.3f s (from %r to %r); belief and stamp order forgotten"
+                                % (latest - t, latest, t))
+            return True
+        self._latest_t = t if latest is None else max(latest, t)
+        return False
 
     def _reset_non_finite(self, why: str) -> FilterUpdate:
         """The state went non-finite (it must not): forget the belief, count it and say why."""
@@ -632,6 +665,7 @@ class DockFilter:
             accepted=self.accepted, rejected=self.rejected,
             rejected_by_reason=dict(self.rejected_by_reason), ignored=self.ignored, pending=len(self._init_buf),
             reinitialisations=self.reinitialisations, last_reason=self.last_reason, state_resets=self.state_resets,
+            clock_resets=self.clock_resets,
         )
 
     # -- the update -----------------------------------------------------------
@@ -644,6 +678,10 @@ class DockFilter:
         state non-finite: if the arithmetic broke anyway, the belief is
         forgotten and the outcome is ``reset``.
         """
+        try:
+            self._check_clock(float(t))
+        except (TypeError, ValueError):
+            pass  # a t that is not a number: _measurement refuses the estimate (not_finite)
         try:
             with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
                 result = self._update(t, estimate)
