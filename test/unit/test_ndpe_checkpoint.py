@@ -320,3 +320,13 @@ def test_the_shipped_regressor_passes_every_check(name):
         pytest.skip("no models/%s in this checkout" % name)
     ck = load_checkpoint(path)  # archive CRCs, bounds, fit, finite weights, sha256 in model_id
     assert ck["format"] == FORMAT and ck["model_id"].startswith("ndpe-")
+
+
+def test_any_checkpoint_whose_weights_have_non_text_names_is_refused_by_the_reader(tmp_path):
+    # Found by the checkpoint fuzz target: a keypoint checkpoint with an int key in model_state raised a
+    # TypeError from the hash (sorted names). The reader both formats share refuses it.
+    from usv_docking.ndpe.checkpoint import read_checkpoint_file
+
+    ck = {"format": "usv_docking.ndpe_keypoints/1", "model_state": {"heat.weight": torch.zeros(2), 7: torch.zeros(1)}}
+    with pytest.raises(NdpeError, match="non-text keys"):
+        read_checkpoint_file(_save(tmp_path, ck))

@@ -262,12 +262,19 @@ def read_checkpoint_file(path: str, map_location: str = "cpu") -> Any:
     if why is not None:
         raise NdpeError("NDPE checkpoint %s: not a readable torch checkpoint: %s" % (path, why))
     try:
-        return torch.load(path, map_location=map_location, weights_only=True)
+        obj = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # noqa: BLE001 - torch.load raises many types (RuntimeError, UnpicklingError, EOFError, ...) for a bad file
         raise NdpeError(
             "NDPE checkpoint %s: not a readable torch checkpoint (corrupt, truncated or unsafe?): %s"
             % (path, _reason(e))
         ) from e
+    # Every checkpoint format here keeps its weights as a state_dict under model_state; code that
+    # hashes or sorts it (both formats do) must not meet a key that is not text.
+    state = obj.get("model_state") if isinstance(obj, dict) else None
+    if isinstance(state, dict) and not all(isinstance(k, str) for k in state):
+        raise NdpeError("NDPE checkpoint %s: model_state has non-text keys %.80r"
+                        % (path, [k for k in state if not isinstance(k, str)][:3]))
+    return obj
 
 
 def _archive_damage(path: str) -> Optional[str]:

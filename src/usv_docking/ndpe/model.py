@@ -253,6 +253,8 @@ def _init_weights(model: nn.Module, linear: str = "vgg") -> None:
     """Conv: Kaiming (fan-out); BN: identity. Linear: ``vgg`` = N(0, 0.01) as torchvision's VGG
     (right for its 25088- and 4096-wide layers), ``kaiming`` = Kaiming (fan-in) for narrow heads,
     where N(0, 0.01) would shrink the signal ~100x per layer and nothing would train."""
+    if any(p.is_meta for p in model.parameters()):
+        return  # built on the meta device for its shapes alone (checkpoint validation): nothing to fill
     for m in model.modules():
         if isinstance(m, nn.Conv2d):
             nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
