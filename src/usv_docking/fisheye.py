@@ -35,7 +35,7 @@ import numpy as np
 
 from usv_docking.geometry import Transform3D, quaternion_from_rpy
 
-__all__ = ["CameraInfo", "CameraMount", "FisheyeCamera", "R_POSE_OPTICAL", "T265_CALIBRATION"]
+__all__ = ["CameraInfo", "CameraMount", "FisheyeCamera", "MAX_IMAGE_SIDE", "R_POSE_OPTICAL", "T265_CALIBRATION"]
 
 #: A factory T265 fisheye1 calibration as realsense-ros publishes it: fx, fy, cx, cy [px],
 #: Kannala-Brandt k1..k4, and the lens's 163 deg field of view (Intel's datasheet).
@@ -62,6 +62,12 @@ class CameraInfo:
     P: List[float]
 
 
+#: Largest image side a camera may have [px] (the T265: 848 x 800). Beyond it an image, or the
+#: per-pixel tables built from the intrinsics, would not fit memory: a checkpoint recording a
+#: 2^31 px wide camera asked for 1.5 TiB (found by the checkpoint fuzz target, issue 21).
+MAX_IMAGE_SIDE = 8192
+
+
 class FisheyeCamera:
     """Equidistant fisheye intrinsics with projection, unprojection and per-pixel ray tables.
 
@@ -70,8 +76,8 @@ class FisheyeCamera:
 
     :param fov: the lens's full field of view [rad] (the image circle's angle); at most 2 pi.
         The default is the largest angle up to 180 deg over which the polynomial is monotonic.
-    :raises ValueError: non-positive size or focal length, not 4 coefficients, or a
-        polynomial that is not increasing up to ``fov / 2``.
+    :raises ValueError: non-positive size or focal length, a side beyond :data:`MAX_IMAGE_SIDE`,
+        not 4 coefficients, or a polynomial that is not increasing up to ``fov / 2``.
     """
 
     def __init__(self, width: int, height: int, fx: float, fy: float, cx: float, cy: float,
@@ -81,6 +87,8 @@ class FisheyeCamera:
             raise ValueError("camera intrinsics must be finite, got %r" % (vals,))
         if width <= 0 or height <= 0 or fx <= 0.0 or fy <= 0.0:
             raise ValueError("camera needs positive size and focal lengths")
+        if width > MAX_IMAGE_SIDE or height > MAX_IMAGE_SIDE:
+            raise ValueError("camera of %gx%g px: at most %d px a side" % (width, height, MAX_IMAGE_SIDE))
         k = tuple(float(c) for c in distortion)
         if len(k) != 4 or not all(math.isfinite(c) for c in k):
             raise ValueError("equidistant model takes 4 finite coefficients, got %r" % (distortion,))

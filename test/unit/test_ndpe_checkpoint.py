@@ -242,6 +242,7 @@ def _flip_first_weight(ck):
         (lambda ck: ck.update(uncertainty=[16]), "uncertainty must be a mapping"),
         (lambda ck: ck.update(preprocess=dict(PARAMS.to_dict(), size=4096)), "needs sides in"),
         (lambda ck: ck.update(preprocess=dict(PARAMS.to_dict(), size=10 ** 9)), "size"),
+        (lambda ck: ck.update(preprocess=dict(PARAMS.to_dict(), std=1e-300)), "std must be"),
         (lambda ck: ck.update(labels=dict(STATS.to_dict(), std=[1e300, 1.0, 1.0])), "beyond"),
         (lambda ck: ck.update(int8=[1, 2]), "int8 calibration"),
         (lambda ck: ck.update(int8={"format": "usv_docking.ndpe.int8/1", "engine": "x86", "observers": [1]}),

@@ -69,6 +69,8 @@ def test_params_round_trip_and_validate():
         {"size": 224.0},
         {"crop": "left"},
         {"std": 0.0},
+        {"std": 1e-300},  # every input inf (found by the checkpoint fuzz target)
+        {"mean": 1e308},
         {"mean": float("nan")},
         {"interpolation": "cubic"},
     ):

@@ -120,10 +120,13 @@ class PreprocessParams:
             raise PreprocessError(
                 "unknown interpolation %r (known: %s)" % (self.interpolation, ", ".join(sorted(_INTERPOLATIONS)))
             )
-        if not (isinstance(self.mean, (int, float)) and math.isfinite(self.mean)):
-            raise PreprocessError("preprocess mean must be a finite number, got %r" % (self.mean,))
-        if not (isinstance(self.std, (int, float)) and math.isfinite(self.std) and self.std > 0):
-            raise PreprocessError("preprocess std must be a finite number > 0, got %r" % (self.std,))
+        # Bounded, not only finite: pixels are scaled to [0, 1], and a std of 1e-300 or a mean of
+        # 1e308 turns every input into inf (found by the checkpoint fuzz target, issue 21).
+        if not (isinstance(self.mean, (int, float)) and math.isfinite(self.mean) and abs(self.mean) <= 10.0):
+            raise PreprocessError("preprocess mean must be a finite number in [-10, 10], got %r" % (self.mean,))
+        if not (isinstance(self.std, (int, float)) and math.isfinite(self.std) and 1e-3 <= self.std <= 1e3):
+            raise PreprocessError("preprocess std must be a finite number in [0.001, 1000] (> 0), got %r"
+                                  % (self.std,))
 
     def to_dict(self) -> Dict[str, Any]:
         """Plain mapping (for the checkpoint and JSON).
