@@ -21,7 +21,7 @@ PY38 ?= $(firstword $(wildcard $(HOME)/.pyenv/versions/3.8*/bin/python3.8) $(she
 SYS_PATH := /usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 PIP := $(VENV)/bin/pip --disable-pip-version-check -q
 
-.PHONY: all setup links test demo lint clean distclean help bench-sim bench-control bench-logger bench-docking
+.PHONY: all setup links test demo lint clean distclean help bench-sim bench-control bench-logger bench-docking fuzz
 
 all: test
 
@@ -100,6 +100,10 @@ bench-logger: setup links
 
 bench-docking: setup links
 	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_docking.py $(BENCH_ARGS)
+
+# Seeded, bounded fuzz targets of every input boundary (issue 21): bench/results/fuzz.json, exit 1 if a bar fails.
+fuzz: setup links
+	source tools/env.sh && python -m usv_docking.fuzz --output bench/results/fuzz.json
 
 # The estimators side by side on the fixed held-out frame set (made once, 56 scenes never
 # trained on), plus ndpe_node's speed on the rendered feed: bench/results/ndpe.json.
