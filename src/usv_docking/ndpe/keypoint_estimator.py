@@ -67,7 +67,7 @@ _PNP_DEFAULTS = {"score_threshold": 0.3, "min_keypoints": MIN_KEYPOINTS, "max_rm
                  "min_pixel_sigma": 0.7, "cov_scale": 1.0, "min_inlier_fraction": 0.0}
 #: A first pass whose detections span less than this [px, full frame] takes a second look at a
 #: full-resolution crop of ZOOM_CROP (rows, columns) around them (:meth:`KeypointEstimator.zoomed`).
-ZOOM_MAX_SPAN = 200.0
+ZOOM_MAX_SPAN = 130.0
 ZOOM_CROP = (288, 320)
 #: How far camera_info may stray from the calibration the model was trained around.
 _CAMERA_TOLERANCE = {"f": 0.15, "c": 40.0}
@@ -146,6 +146,12 @@ def validate(ckpt: Any, path: str) -> Dict[str, Any]:
     _num(ckpt["input"], "scale", 0.05, 1.0, path, "input")
     _num(ckpt["input"], "mean", 0.0, 1.0, path, "input")
     _num(ckpt["input"], "std", 1e-3, 1.0, path, "input")
+    for sec in ("dock", "camera", "mount", "input", "pnp"):
+        if not isinstance(ckpt[sec], Mapping):
+            raise NdpeError("keypoint checkpoint %s: %s must be a mapping, got %s" % (path, sec, type(ckpt[sec]).__name__))
+    unknown = set(ckpt["pnp"]) - set(_PNP_DEFAULTS)
+    if unknown:
+        raise NdpeError("keypoint checkpoint %s: unknown pnp setting(s) %s" % (path, ", ".join(sorted(map(str, unknown)))))
     for k, (lo, hi) in {"score_threshold": (0.0, 1.0), "min_keypoints": (4, 256), "max_rms_px": (0.1, 100.0),
                         "min_pixel_sigma": (0.01, 100.0), "cov_scale": (1e-4, 1e4),
                         "min_inlier_fraction": (0.0, 1.0)}.items():
@@ -170,8 +176,8 @@ def validate(ckpt: Any, path: str) -> Dict[str, Any]:
         if R.shape != (3, 3) or t.shape != (3,) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) \
                 or not np.all(np.abs(t) < 10.0):
             raise ValueError("mount must be a rotation and a translation within 10 m")
-    except (KeyError, TypeError, ValueError, DockModelError) as e:
-        raise NdpeError("keypoint checkpoint %s: %s" % (path, e)) from e
+    except (KeyError, IndexError, AttributeError, TypeError, ValueError, DockModelError) as e:
+        raise NdpeError("keypoint checkpoint %s: %s: %s" % (path, type(e).__name__, e)) from e
     return ckpt
 
 
@@ -191,7 +197,7 @@ class KeypointEstimator:
         a = ckpt["arch"]
         self.checkpoint = {k: v for k, v in ckpt.items() if k != "model_state"}
         d = ckpt["dock"]
-        self.dock = DockModel(float(d["block_size"]), float(d["freeboard"]), tuple(d["grid"]), str(d["frame"]))
+        self.dock = DockModel(float(d["block_size"]), float(d["freeboard"]), tuple(d["grid"]), str(d.get("frame", "dock")))
         self.points = self.dock.keypoints()
         self.trained_camera = _camera_from_dict(ckpt["camera"])
         self.camera = self.trained_camera
@@ -438,7 +444,7 @@ def _detections(est: KeypointEstimator, frames: Mapping[str, np.ndarray], i: int
 
 
 def calibrate(ckpt: Dict[str, Any], dev: Mapping[str, np.ndarray], limit: int = 2000,
-              progress: bool = False) -> Dict[str, Any]:
+              progress: bool = False, table: Optional[list] = None) -> Dict[str, Any]:
     """Tune the gates and the covariance scale on development frames (never the held-out ones).
 
     For every combination in :data:`TUNE_GRID` the development frames are fitted; a combination
@@ -446,6 +452,8 @@ def calibrate(ckpt: Dict[str, Any], dev: Mapping[str, np.ndarray], limit: int = 
     error over 1 m, or any estimate on a frame without the dock) after its own covariance scale
     (the median of e_i^2 / C_ii over the axes set to chi2(1)'s, 0.455). Of those, the one that
     answers the most frames with the dock in view wins (ties: the lower position RMSE).
+    ``table``: a list that receives every combination's (threshold, rms, fraction, min keypoints,
+    answered, confidently wrong, position RMSE, scale).
     """
     from tqdm import tqdm  # heavy optional import, only for the progress bar
 
@@ -493,6 +501,8 @@ def calibrate(ckpt: Dict[str, Any], dev: Mapping[str, np.ndarray], limit: int = 
                     answered = sum(1 for i in acc if visible[i])
                     rmse = math.sqrt(float(np.mean(np.square(err_pos))))
                     key = (wrong == 0, answered, -rmse)
+                    if table is not None:
+                        table.append((thr, rms, frac, kmin, answered, wrong, rmse, scale))
                     if best is None or key > best[0]:
                         best = (key, {"score_threshold": thr, "max_rms_px": rms, "min_inlier_fraction": frac,
                                       "min_keypoints": kmin, "cov_scale": scale},
