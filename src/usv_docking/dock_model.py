@@ -168,7 +168,6 @@ class DockModel:
 
     # -------------------------------------------------------------- keypoints
 
-    @functools.lru_cache(maxsize=None)
     def outline_corners(self) -> np.ndarray:
         """Corners (M, 2) [m] in D of the blocks' outline seen from above, in grid order."""
         occ = np.pad(self.occupancy(), 1)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import torch
 
 from usv_docking.ndpe.keypoint_model import STRIDE, KeypointNet, decode, heat_targets, keypoint_loss
@@ -42,7 +41,7 @@ def test_a_tiny_net_learns_a_bright_square():
     net = KeypointNet(1, 8)
     opt = torch.optim.Adam(net.parameters(), 3e-3)
     first = last = None
-    for step in range(120):
+    for _ in range(120):
         x = np.zeros((8, 64, 64), np.float32)
         kp = np.zeros((8, 1, 2), np.float32)
         for b in range(8):

@@ -8,11 +8,10 @@ import math
 import numpy as np
 import pytest
 
+from usv_docking.dock_model import load_dock_model
 from usv_docking.geometry import Pose2D
 from usv_docking.sim.config import load_boat_config, load_world_config
 from usv_docking.sim.dynamics import BoatSimulator, BoatState, DockContact, OrientedRect
-from usv_docking.dock_model import load_dock_model
-from usv_docking.sim.world import DockLayout
 
 pytestmark = pytest.mark.py38
 

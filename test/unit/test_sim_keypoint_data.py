@@ -5,8 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from usv_docking.sim.keypoint_data import (CONDITIONS, DEV_SEED_BASE, HELDOUT_SEED_BASE, TRAIN_SEED_BASE,
-                                           fingerprint, render_scene, scene_seeds)
+from usv_docking.sim.keypoint_data import (
+    CONDITIONS,
+    DEV_SEED_BASE,
+    HELDOUT_SEED_BASE,
+    TRAIN_SEED_BASE,
+    fingerprint,
+    render_scene,
+    scene_seeds,
+)
 
 
 @pytest.fixture(scope="module")

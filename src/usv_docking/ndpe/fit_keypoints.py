@@ -23,7 +23,6 @@ after the covariance scale is calibrated on the development frames.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import time
 from typing import Dict, List, Optional, Sequence

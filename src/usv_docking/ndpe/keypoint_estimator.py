@@ -50,7 +50,7 @@ import numpy as np
 import torch
 
 from usv_docking.dock_model import DockModel, DockModelError
-from usv_docking.fisheye import CameraMount, FisheyeCamera, T265_CALIBRATION
+from usv_docking.fisheye import T265_CALIBRATION, CameraMount, FisheyeCamera
 from usv_docking.geometry import Transform3D
 from usv_docking.ndpe.checkpoint import read_checkpoint_file
 from usv_docking.ndpe.dock_pnp import MIN_KEYPOINTS, solve_dock_pose
@@ -482,7 +482,7 @@ def calibrate(ckpt: Dict[str, Any], dev: Mapping[str, np.ndarray], limit: int = 
                 for kmin in TUNE_GRID["min_keypoints"]:
                     acc = [i for i, f in enumerate(fits) if f is not None and f[0].rms_px <= rms
                            and f[0].inliers.sum() >= kmin and f[0].inliers.sum() >= frac * f[1]]
-                    ratios, err_pos, wrong_far, sig = [], [], [], []
+                    ratios, err_pos, sig = [], [], []
                     for i in acc:
                         r = fits[i][0]
                         t = dev["pose"][i]

@@ -39,6 +39,7 @@ from typing import List, Optional, Sequence, Set, Tuple
 
 import numpy as np
 
+from usv_docking.dock_model import load_dock_model
 from usv_docking.geometry import Pose2D
 from usv_docking.sim.config import (
     BoatConfig,
@@ -51,7 +52,6 @@ from usv_docking.sim.config import (
     WindParams,
     WorldConfig,
 )
-from usv_docking.dock_model import load_dock_model
 from usv_docking.sim.world import DockLayout
 
 __all__ = [

@@ -37,7 +37,7 @@ import numpy as np
 from usv_docking.dataset.keypoint_frames import CONDITIONS, fingerprint
 from usv_docking.dock_model import DockModel, load_dock_model
 from usv_docking.fisheye import T265_CALIBRATION, FisheyeCamera
-from usv_docking.geometry import Pose2D, Transform3D
+from usv_docking.geometry import Pose2D
 from usv_docking.sim.camera import CameraMount, base_transform
 from usv_docking.sim.config import load_boat_config, load_world_config
 from usv_docking.sim.render import Renderer
