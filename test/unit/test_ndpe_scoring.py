@@ -9,6 +9,7 @@ import pytest
 
 from usv_docking.ndpe.scoring import frame_errors, score
 
+
 def test_lateral_and_along_are_measured_in_the_dock_frame():
     # Dock 4 m straight ahead, facing the boat (B_T_D yaw 0): an estimate 0.1 m further left in
     # base_link puts the boat 0.1 m to the right of the dock's axis: lateral 0.1, along 0.
