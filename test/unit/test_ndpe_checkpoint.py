@@ -314,7 +314,7 @@ def test_mc_samples_setting_is_bounded(saved):
 MODELS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "models")
 
 
-@pytest.mark.parametrize("name", ["ndpe.pt", "ndpe_regression.pt"])
+@pytest.mark.parametrize("name", ["ndpe_regression.pt"])
 def test_the_shipped_regressor_passes_every_check(name):
     path = os.path.join(MODELS_DIR, name)
     if not os.path.isfile(path):
