@@ -34,7 +34,7 @@ import torch
 from usv_docking.dataset.keypoint_frames import load_frames
 from usv_docking.dock_model import DockModel, load_dock_model
 from usv_docking.ndpe.checkpoint import read_checkpoint_file, save_checkpoint
-from usv_docking.ndpe.keypoint_model import STRIDE, KeypointNet, heat_targets, keypoint_loss
+from usv_docking.ndpe.keypoint_model import INPUT_MEAN, INPUT_STD, STRIDE, KeypointNet, heat_targets, keypoint_loss
 
 __all__ = ["load_frames", "mirror_permutation", "Batcher", "train", "main"]
 
@@ -105,7 +105,7 @@ class Batcher:
 def to_input(x: np.ndarray) -> torch.Tensor:
     """(B, H, W) float in [0, 1] -> the network's (B, 1, H, W) input, channels-last."""
     t = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)).unsqueeze(1)
-    return ((t - 0.45) / 0.25).contiguous(memory_format=torch.channels_last)
+    return ((t - INPUT_MEAN) / INPUT_STD).contiguous(memory_format=torch.channels_last)
 
 
 def _plot_curve(history: List[Dict[str, float]], path: str) -> None:

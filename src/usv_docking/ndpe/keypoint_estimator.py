@@ -55,7 +55,7 @@ from usv_docking.geometry import Transform3D
 from usv_docking.ndpe.checkpoint import read_checkpoint_file
 from usv_docking.ndpe.dock_pnp import MIN_KEYPOINTS, solve_dock_pose
 from usv_docking.ndpe.infer import Estimate
-from usv_docking.ndpe.keypoint_model import KeypointNet, decode
+from usv_docking.ndpe.keypoint_model import INPUT_MEAN, INPUT_STD, KeypointNet, decode
 from usv_docking.ndpe.preprocess import NdpeError, PreprocessError
 
 __all__ = ["FORMAT", "KeypointEstimator", "build_checkpoint", "calibrate", "weights_sha256", "DEFAULT_MOUNT"]
@@ -115,7 +115,7 @@ def build_checkpoint(net: KeypointNet, dock: DockModel, camera: Optional[Fisheye
                  "frame": dock.frame},
         "camera": _camera_dict(cam),
         "mount": {"R": [list(map(float, r)) for r in R], "t": [float(v) for v in mount.base_T_optical.t]},
-        "input": {"scale": float(scale), "mean": 0.45, "std": 0.25},
+        "input": {"scale": float(scale), "mean": INPUT_MEAN, "std": INPUT_STD},
         "pnp": dict(_PNP_DEFAULTS),
         "train": dict(train_info or {}),
         "metrics": {},
@@ -405,21 +405,10 @@ def run_on_frames(est: KeypointEstimator, frames: Mapping[str, np.ndarray], limi
     n = len(frames["image"]) if limit is None else min(limit, len(frames["image"]))
     out = []
     for i in tqdm(range(n), disable=not progress, mininterval=5.0, desc="frames"):
-        est.camera = _frame_camera(frames["lens"][i])
-        img = frames["image"][i]
-        if img.shape == (est.camera.height, est.camera.width):
-            try:
-                out.append(est.predict(img))
-            except PreprocessError:
-                out.append(None)
-            continue
-        px, score = est.keypoints(img)
-        res = est.solve(px, score)
-        if res is None:
-            out.append(None)
-        else:
-            out.append(Estimate(float(res.pose[0]), float(res.pose[1]), float(res.pose[2]), res.cov,
-                                {"scores": score, "rms_px": res.rms_px}))
+        det = _detections(est, frames, i)
+        res = None if det is None else est.solve(*det)
+        out.append(None if res is None else Estimate(float(res.pose[0]), float(res.pose[1]), float(res.pose[2]),
+                                                     res.cov, {"scores": det[1], "rms_px": res.rms_px}))
     est.camera = est.trained_camera
     return out
 

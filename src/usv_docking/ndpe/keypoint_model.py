@@ -28,10 +28,13 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-__all__ = ["KeypointNet", "STRIDE", "heat_targets", "keypoint_loss", "decode"]
+__all__ = ["KeypointNet", "STRIDE", "INPUT_MEAN", "INPUT_STD", "heat_targets", "keypoint_loss", "decode"]
 
 #: Output stride of the heads relative to the network's input.
 STRIDE = 4
+#: Input normalisation: (v / 255 - INPUT_MEAN) / INPUT_STD (stored in every checkpoint's ``input``).
+INPUT_MEAN = 0.45
+INPUT_STD = 0.25
 
 
 def _conv(cin: int, cout: int, stride: int = 1, dilation: int = 1) -> nn.Sequential:
