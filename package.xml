@@ -38,6 +38,12 @@
   <exec_depend>dynamic_reconfigure</exec_depend>
   <exec_depend>message_filters</exec_depend>
   <exec_depend>tf2_ros</exec_depend>
+  <!-- tf2_tools: tf2_echo for the mount check (docs/commissioning.md); on Debian the package
+       tf2-tools also holds tf2_ros/static_transform_publisher, which docking.launch starts. -->
+  <exec_depend>tf2_tools</exec_depend>
+  <!-- The T265 driver docking.launch starts by default (source:=t265); rosdep installs
+       ros-noetic-realsense2-camera. -->
+  <exec_depend>realsense2_camera</exec_depend>
   <exec_depend>tf2_geometry_msgs</exec_depend>
   <exec_depend>cv_bridge</exec_depend>
   <exec_depend>rosbag</exec_depend>
