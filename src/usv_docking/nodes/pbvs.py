@@ -23,7 +23,14 @@ tf2
     ``node/dock_frame`` and → ``node/goal_frame``.
 Publishes
     ``~state`` (usv_docking/DockingState), ``~goal`` (geometry_msgs/PoseStamped),
-    ``~dock`` (geometry_msgs/PoseStamped, the filtered dock, for rviz).
+    ``~dock`` (geometry_msgs/PoseStamped, the filtered dock, for rviz);
+    ``~markers`` (visualization_msgs/MarkerArray, :mod:`usv_docking.viz.markers`):
+    built only while someone subscribes, at the cycle rate: the dock model's
+    blocks and docking area at the belief (and, in the simulator, at the truth
+    from ``sim/ground_truth/odom`` and ``sim/ground_truth/dock``, subscribed
+    only while the markers are), the hull, the pre-dock point and the goal, the
+    estimates of the last ``MARKER_ESTIMATE_AGE`` seconds with the filter's
+    verdict, and a status text.
 Services
     ``~start``, ``~abort`` (std_srvs/Trigger).
 Parameters
@@ -34,19 +41,33 @@ Parameters
 
 from __future__ import annotations
 
+import collections
 import math
 import threading
 
 import rospy
 import tf2_ros
 from geometry_msgs.msg import PoseStamped, TransformStamped
+from nav_msgs.msg import Odometry
 from std_srvs.srv import Trigger, TriggerResponse
+from visualization_msgs.msg import MarkerArray
 
-from usv_docking.geometry import GeometryError, Pose2D, quaternion_from_yaw, transform3d_from_pose_msg
+from usv_docking.dock_model import load_dock_model
+from usv_docking.geometry import (
+    GeometryError,
+    Pose2D,
+    pose2d_from_pose_msg,
+    quaternion_from_yaw,
+    transform3d_from_pose_msg,
+)
 from usv_docking.msg import DockingState, DockPoseEstimate
 from usv_docking.nodes.common import TF_ERRORS, guarded, param, run_node
 from usv_docking.pbvs.dock_filter import DockFilter, estimate_from_msg
 from usv_docking.pbvs.supervisor import PHASE_NAMES, DockingSupervisor, load_pbvs_config, sync_filter
+from usv_docking.viz.markers import MarkerScene, build_markers, estimate_view, status_text
+
+#: Estimates drawn on ``~markers``: those received in the last this many seconds [s] (at most 40).
+MARKER_ESTIMATE_AGE = 3.0
 
 
 def pose_msg(pose: Pose2D, frame: str, stamp) -> PoseStamped:
@@ -84,6 +105,12 @@ class PbvsNode:
         self.state_pub = rospy.Publisher("~state", DockingState, queue_size=10)
         self.goal_pub = rospy.Publisher("~goal", PoseStamped, queue_size=10)
         self.dock_pub = rospy.Publisher("~dock", PoseStamped, queue_size=10)
+        self.marker_pub = rospy.Publisher("~markers", MarkerArray, queue_size=1)
+        self.dock_model = load_dock_model()
+        self.recent = collections.deque(maxlen=40)  # (receipt time, DockEstimate, FilterUpdate)
+        self.truth_subs = None  # the simulator's ground truth, subscribed while ~markers is
+        self.truth = {}
+        self.draw = guarded("pbvs", self.markers)  # a drawing bug never fails the cycle (no safe state)
         self.last_phase = None
         self.state_resets = 0  # the filter's, as last logged
         rospy.Subscriber("estimate", DockPoseEstimate, guarded("pbvs", self.on_estimate), queue_size=10)
@@ -97,8 +124,11 @@ class PbvsNode:
                       self.world_frame, "started" if self.cfg.node.autostart else "waiting for ~start")
 
     def on_estimate(self, msg):
+        est = estimate_from_msg(msg)
         with self.lock:
-            r = self.filter.update(rospy.get_time(), estimate_from_msg(msg))
+            t = rospy.get_time()
+            r = self.filter.update(t, est)
+            self.recent.append((t, est, r))
         # A "reset" (the filter's state went non-finite) is logged by the cycle, from the counter.
         if not r.accepted and r.outcome not in ("pending", "ignored", "reset"):
             rospy.logwarn_throttle(2.0, "pbvs: estimate rejected (%s): %s" % (r.outcome, r.detail))
@@ -166,6 +196,46 @@ class PbvsNode:
             setattr(s, rule, n)
         s.reason = out.reason
         self.state_pub.publish(s)
+        self.draw(t, now, world_T_base, fs, out)
+
+    def markers(self, t, now, world_T_base, fs, out):
+        """``~markers``, only while someone subscribes (and the truth's subscriptions only then)."""
+        if self.marker_pub.get_num_connections() == 0:
+            if self.truth_subs is not None:
+                for sub in self.truth_subs:
+                    sub.unregister()
+                self.truth_subs = None
+                self.truth = {}
+            return
+        if self.truth_subs is None:
+            self.truth_subs = [
+                rospy.Subscriber("sim/ground_truth/odom", Odometry, guarded("pbvs", self.on_truth_odom),
+                                 queue_size=1),
+                rospy.Subscriber("sim/ground_truth/dock", PoseStamped, guarded("pbvs", self.on_truth_dock),
+                                 queue_size=1)]
+        with self.lock:
+            recent = [(e, r) for tr, e, r in self.recent if t - tr <= MARKER_ESTIMATE_AGE]
+        truth = None
+        boat_true, dock_true = self.truth.get("boat"), self.truth.get("dock")
+        if world_T_base is not None and boat_true is not None and dock_true is not None:
+            # The true dock seen from the true boat, put at the boat's pose in W: where the dock is
+            # in the frame the stack works in (the simulator's own frame is not W: VIO drifts).
+            truth = world_T_base.compose(boat_true.inverse().compose(dock_true))
+        belief = fs.belief
+        scene = MarkerScene(
+            frame=self.world_frame, stamp=now, dock=self.dock_model, hull=self.cfg.geometry.hull,
+            belief=belief, truth=truth, boat=world_T_base,
+            predock=belief.compose(Pose2D(self.supervisor.predock_x, 0.0, 0.0)) if belief is not None else None,
+            goal=out.goal, estimates=[estimate_view(e, r) for e, r in recent],
+            status=status_text(PHASE_NAMES[out.phase], out.distance_error, out.heading_error, fs.accepted,
+                               fs.rejected, self.supervisor.rule_counts, out.reason))
+        self.marker_pub.publish(build_markers(scene))
+
+    def on_truth_odom(self, msg):
+        self.truth["boat"] = pose2d_from_pose_msg(msg.pose.pose)
+
+    def on_truth_dock(self, msg):
+        self.truth["dock"] = pose2d_from_pose_msg(msg.pose)
 
     def safe_state(self):
         """After a failed cycle: no goal was broadcast (the controller's goal goes stale: neutral);
