@@ -3,6 +3,7 @@
 #   make test    install what is missing, build, run every test, print a summary
 #   make demo    one headless closed-loop docking in the simulator, and its outcome
 #   make setup   only the install/build part of `make test`
+#   make firmware  the thruster-board firmware (STM32F103RC ELF/BIN + the QEMU build), with sizes
 #
 # The install steps are stamp files: a second `make test` installs nothing.
 
@@ -21,12 +22,12 @@ PY38 ?= $(firstword $(wildcard $(HOME)/.pyenv/versions/3.8*/bin/python3.8) $(she
 SYS_PATH := /usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 PIP := $(VENV)/bin/pip --disable-pip-version-check -q
 
-.PHONY: all setup links test demo lint clean distclean help bench-sim bench-control bench-logger bench-docking fuzz
+.PHONY: all setup links test demo lint clean distclean help bench-sim bench-control bench-logger bench-docking fuzz firmware bench-firmware
 
 all: test
 
 help:
-	@sed -n '2,7p' Makefile
+	@sed -n '2,8p' Makefile
 
 setup: $(BUILD)/.apt.stamp $(VENV)/.stamp $(VENV38)/.stamp $(WS)/.stamp
 
@@ -130,6 +131,14 @@ ndpe-model: setup
 	source tools/env.sh && python scripts/ndpe_train_keypoints $(KP)/train0.npz $(KP)/train1.npz $(KP)/train2.npz \
 	  $(KP)/train3.npz --dev $(KP)/dev.npz --out $(KP)/ndpe_keypoints.pt --minutes 70 $(NDPE_TRAIN_ARGS)
 	@echo "ndpe-model: $(KP)/ndpe_keypoints.pt (loss curve $(KP)/ndpe_keypoints_loss.png)"
+
+# Thruster-board firmware (docs/firmware.md): Debian's arm-none-eabi-gcc, no network step.
+firmware: $(BUILD)/.apt.stamp
+	@$(MAKE) --no-print-directory -C firmware O=$(BUILD)/firmware
+
+# The firmware in QEMU behind controller_node's serial link: bench/results/firmware.json.
+bench-firmware: setup links firmware
+	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_firmware.py $(BENCH_ARGS)
 
 lint: $(VENV)/.stamp
 	$(VENV)/bin/ruff check .

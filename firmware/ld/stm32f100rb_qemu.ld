@@ -1,0 +1,8 @@
+/* QEMU's stm32vldiscovery (STM32F100RB): 128 KB flash, 8 KB SRAM. */
+MEMORY
+{
+    FLASH (rx) : ORIGIN = 0x08000000, LENGTH = 128K
+    RAM (rwx)  : ORIGIN = 0x20000000, LENGTH = 8K
+}
+__stack_size = 2048;
+INCLUDE stm32f1.ld.inc
