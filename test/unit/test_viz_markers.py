@@ -124,7 +124,9 @@ def test_estimates_coloured_by_the_filters_verdict_with_the_reason_as_text():
     assert len(arrows) == 2
     assert colour(arrows[0]) == pytest.approx(COLOURS["accepted"][:3])
     assert colour(arrows[1]) == pytest.approx(COLOURS["rejected"][:3])
-    assert "chi2 25.3" in arrows[1].text
+    (reason,) = ns["rejections"]
+    assert reason.type == Marker.TEXT_VIEW_FACING and reason.text == "chi2"
+    assert math.hypot(reason.pose.position.x - 4.0, reason.pose.position.y - 1.0) < 1.0  # beside its arrow
     assert marker_pose(arrows[1])[:2] == pytest.approx((4.0, 1.0))
     ids = [(m.ns, m.id) for m in build_markers(scene(estimates=[ok, bad])).markers[1:]]
     assert len(ids) == len(set(ids))  # rviz replaces markers of one (ns, id): each must be its own

@@ -223,6 +223,9 @@ class KeypointEstimator:
         self._w = int(round(self.camera.width * self.scale))
         self.zoom = True
         self._fwd_zoom = None
+        #: The last :meth:`predict`'s detections, (pixels (K, 2) in the full frame, scores (K,)), also when
+        #: it gave no estimate; None before the first frame. Read-only, for the overlay (ndpe_node).
+        self.last_detections = None
         self.jit = bool(jit)
         self._fwd = self._trace((self._h, self._w))
 
@@ -352,6 +355,7 @@ class KeypointEstimator:
         px, score = self.keypoints(small)
         if self.zoom:
             px, score = self.zoomed(np.asarray(image), px, score)
+        self.last_detections = (px, score)
         t2 = time.perf_counter()
         res = self.solve(px, score)
         t3 = time.perf_counter()

@@ -15,8 +15,8 @@ Namespaces (each can be switched off in rviz's MarkerArray display):
 ``hull``                  the hull footprint (blue box) and its bow arrow at the boat's pose
 ``predock``, ``goal``     the pre-dock point P (cyan disc), the goal handed to the controller (red arrow)
 ``estimates``             the recent estimates: arrows with 2-sigma ellipses, green accepted,
-                          red rejected, grey buffered or ignored; the filter's verdict as the
-                          marker's text (rviz shows it when the marker is selected)
+                          red rejected, grey buffered or ignored
+``rejections``            the filter's reason (``jump``, ``chi2``, ...) beside the newest rejected ones
 ``status``                text above the boat: phase, distance and heading error, counters
 ========================  ==========================================================
 
@@ -66,7 +66,9 @@ _NEUTRAL_OUTCOMES = ("pending", "ignored", "reset")
 
 _BLOCK_GAP = 0.04  # [m] between neighbouring drawn blocks, so that the blocks read as blocks
 _LINE = 0.03  # [m] line width
-_TEXT_HEIGHT = 0.3  # [m] capital height of the status text (readable from 1 to 12 m views)
+_TEXT_HEIGHT = 0.2  # [m] height of the status text's lines (readable from 1 to 12 m views)
+_REASON_HEIGHT = 0.12  # [m] the rejection reasons' text
+_REASONS_SHOWN = 3  # rejection reasons written out (the newest); the older rejections are only red
 
 
 class EstimateView(NamedTuple):
@@ -122,11 +124,11 @@ def status_text(phase: str, distance: float, heading_error: float, accepted: int
     """The status marker's lines: phase, distance [m] and heading error [rad] to the goal, counters."""
     d = "%.2f m" % distance if math.isfinite(distance) else "- m"
     h = "%+.1f deg" % math.degrees(heading_error) if math.isfinite(heading_error) else "- deg"
-    lines = ["%s   %s   heading %s" % (phase, d, h),
+    lines = ["%s  %s  heading %s" % (phase, d, h),
              "estimates %d accepted, %d rejected" % (accepted, rejected),
-             "  ".join("%s %d" % (k.replace("_", "-"), int(v)) for k, v in rules.items())]
+             " ".join("%s %d" % (k.replace("_", "-"), int(v)) for k, v in rules.items())]
     if reason:
-        lines.append(reason if len(reason) <= 70 else reason[:67] + "...")
+        lines.append(reason if len(reason) <= 60 else reason[:57] + "...")
     return "\n".join(lines)
 
 
@@ -205,20 +207,29 @@ def _hull(scene: MarkerScene, boat: Pose2D) -> List[Marker]:
 
 def _estimates(scene: MarkerScene) -> List[Marker]:
     out = []
+    z = scene.dock.freeboard + 0.1  # above the blocks' tops: an estimate inside a wall stays visible
+    rejected = [k for k, e in enumerate(scene.estimates)
+                if not e.accepted and e.outcome not in _NEUTRAL_OUTCOMES][-_REASONS_SHOWN:]
     for k, e in enumerate(scene.estimates):
         colour = "accepted" if e.accepted else ("other" if e.outcome in _NEUTRAL_OUTCOMES else "rejected")
-        a = _marker(scene, "estimates", 2 * k, Marker.ARROW, e.world, 0.08)
+        a = _marker(scene, "estimates", 2 * k, Marker.ARROW, e.world, z)
         a.scale.x, a.scale.y, a.scale.z = 0.5, 0.05, 0.09
         a.color = _colour(colour)
-        a.text = "%s: %s" % (e.outcome, e.detail) if e.detail else e.outcome
         out.append(a)
+        if k in rejected:
+            # rviz shows no hover text for arrows (and warns about a text field on them): write it out.
+            t = _marker(scene, "rejections", k, Marker.TEXT_VIEW_FACING, e.world.compose(Pose2D(0.6, 0.0, 0.0)),
+                        z + 0.15)
+            t.scale.z = _REASON_HEIGHT
+            t.color = _colour("rejected", 1.0)
+            t.text = e.outcome
+            out.append(t)
         if e.covariance is not None and np.all(np.isfinite(e.covariance)):
             el = _marker(scene, "estimates", 2 * k + 1, Marker.LINE_STRIP, Pose2D.identity())
             el.scale.x = 0.5 * _LINE
-            el.points = [Point(float(x), float(y), 0.06) for x, y in ellipse_points((e.world.x, e.world.y),
+            el.points = [Point(float(x), float(y), z) for x, y in ellipse_points((e.world.x, e.world.y),
                                                                                      e.covariance)]
             el.color = _colour(colour, 0.7)
-            el.text = a.text
             out.append(el)
     return out
 
@@ -229,6 +240,7 @@ def build_markers(scene: MarkerScene) -> MarkerArray:
     clear.header.frame_id = scene.frame
     clear.header.stamp = scene.stamp
     clear.action = Marker.DELETEALL
+    clear.pose.orientation.w = 1.0  # rviz warns about an all-zero quaternion, even on a DELETEALL
     markers = [clear]
     if scene.belief is not None:
         markers += _area(scene, scene.belief, "docking_area", "area_edge", fill=True)
@@ -251,10 +263,9 @@ def build_markers(scene: MarkerScene) -> MarkerArray:
         markers.append(m)
     markers += _estimates(scene)
     if scene.status:
+        # High above the boat: in a view that follows the boat from behind it stands over the scene.
         where = scene.boat or scene.belief or Pose2D.identity()
-        m = _marker(scene, "status", 0, Marker.TEXT_VIEW_FACING, Pose2D(where.x, where.y, 0.0), 1.0)
-        # Beside the boat, toward the view's bottom edge (-y of W in a top-down view), not over the hull.
-        m.pose.position.y -= 1.3
+        m = _marker(scene, "status", 0, Marker.TEXT_VIEW_FACING, Pose2D(where.x, where.y, 0.0), 2.2)
         m.scale.z = _TEXT_HEIGHT
         m.color = _colour("status")
         m.text = scene.status
