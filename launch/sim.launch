@@ -103,6 +103,9 @@
       </node>
     </group>
 
-    <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(find usv_docking)/config/docking.rviz"/>
+    <!-- docking.rviz shows the boat's /ndpe/overlay; here the estimator node is named estimator. -->
+    <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(find usv_docking)/config/docking.rviz">
+      <remap from="/ndpe/overlay" to="estimator/overlay"/>
+    </node>
   </group>
 </launch>
