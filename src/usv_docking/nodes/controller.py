@@ -28,7 +28,13 @@ Parameters
     ``config/controller.yaml`` (every one with its unit and range, from
     ``usv_docking.control.cascade.CONTROLLER_PARAMS`` and ``NODE_PARAMS``);
     ``~base_frame`` from ``config/frames.yaml``. Gains are live-tunable with
-    dynamic_reconfigure (rqt_reconfigure).
+    dynamic_reconfigure (rqt_reconfigure). ``~startup_timeout`` (10 s, wall time): no
+    odometry for this long gives one error saying where it should come from.
+
+A port that does not open (missing, busy, permission denied) gives one error naming the
+port and the fix (:func:`usv_docking.stm32.link.open_error_hint`), again only when the kind
+of problem changes; meanwhile the output is neutral and the link retries every
+``reconnect_interval``.
 """
 
 from __future__ import annotations
@@ -61,7 +67,11 @@ from usv_docking.geometry import GeometryError, transform3d_from_pose_msg
 from usv_docking.msg import ThrustCommand
 from usv_docking.nodes.common import TF_ERRORS, guarded, param, run_node
 from usv_docking.srv import SetMode, SetModeResponse
+from usv_docking.startup import SilenceWatch, silent_topic_hint
 from usv_docking.stm32.link import SerialLink
+
+#: [s] a port missing this soon after start is not reported yet (the simulated STM32 makes its pty then).
+PORT_GRACE = 2.0
 
 
 def node_params():
@@ -86,6 +96,9 @@ class ControllerNode:
         self.estop = False
         self.bad_goal = 0
         self.last_out = None
+        self.port_problem = None  # the kind of open failure last reported
+        self.t_start = time.monotonic()
+        self.odom_watch = SilenceWatch(param("startup_timeout", 10.0, float), time.monotonic())
         self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(10.0))
         self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
         self.link = SerialLink(p["port"], p["baud"], write_timeout=p["write_timeout"],
@@ -102,8 +115,10 @@ class ControllerNode:
         self.diag.setHardwareID("stm32:%s" % p["port"])
         self.diag.add("controller", self.diagnose)
         rospy.on_shutdown(self.shutdown)
-        rospy.loginfo("controller: %s mode, goal %s in %s, STM32 on %s at %.0f Hz",
-                      self.mode.name, self.goal_frame, self.base_frame, p["port"], p["rate_hz"])
+        rospy.loginfo("controller: %s mode, goal %s in %s, %.0f Hz; opening the STM32 port %s at %d baud",
+                      self.mode.name, self.goal_frame, self.base_frame, p["rate_hz"], p["port"], p["baud"])
+        if self.link.open():
+            rospy.loginfo("controller: STM32 port %s open", p["port"])
         self.timer = rospy.Timer(rospy.Duration(self.period), guarded("controller", self.cycle, self.neutral))
 
     # -- inputs (callbacks only store) -------------------------------------------
@@ -113,6 +128,7 @@ class ControllerNode:
         t = msg.twist.twist
         with self.lock:
             self.twist = BodyTwist(t.linear.x, t.angular.z, msg.header.stamp.to_sec())
+            self.odom_watch.heard(time.monotonic())
 
     def on_cmd_vel(self, msg):
         with self.lock:
@@ -160,6 +176,30 @@ class ControllerNode:
             return None
         return StampedGoal(pose, tf.header.stamp.to_sec())
 
+    # -- start-up problems, each said once --------------------------------------------
+
+    def report_port(self):
+        """One error when the port's problem changes kind (missing, busy, permission), one line when it opens."""
+        prob = self.link.open_problem
+        kind = prob[0] if prob else None
+        if kind == self.port_problem or (prob is not None and time.monotonic() - self.t_start < PORT_GRACE):
+            return
+        if prob is not None:
+            rospy.logerr("controller: %s. Holding neutral; retrying every %.1f s.", prob[1],
+                         self.link.reconnect_interval)
+        elif self.link.connected:
+            rospy.loginfo("controller: STM32 port %s open", self.link.port)
+        self.port_problem = kind
+
+    def report_odometry(self, mono):
+        with self.lock:
+            what = self.odom_watch.check(mono)
+        if what == "silent":
+            rospy.logerr("controller: %s", silent_topic_hint(rospy.resolve_name("odom"), self.odom_watch.timeout,
+                                                              "odometry"))
+        elif what == "back":
+            rospy.loginfo("controller: odometry arriving on %s", rospy.resolve_name("odom"))
+
     # -- the cycle ---------------------------------------------------------------
 
     def cycle(self, _event):
@@ -172,6 +212,8 @@ class ControllerNode:
             mode, twist, manual, estop = self.mode, self.twist, self.manual, self.estop
         goal = self.lookup_goal() if mode == Mode.AUTO and not estop else None
         self.link.poll(mono)
+        self.report_port()
+        self.report_odometry(mono)
         inputs = ControlInputs(now=rospy.get_time(), mode=mode, goal=goal, twist=twist, manual=manual,
                                estop=estop, link_ok=self.link.telemetry_fresh(mono, self.telemetry_timeout))
         out = self.ctrl.step(inputs)

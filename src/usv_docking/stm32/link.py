@@ -31,11 +31,12 @@ from __future__ import annotations
 
 import collections
 import enum
+import errno
 import math
 import random
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, Deque, List, Optional
+from typing import Any, Callable, Deque, List, Optional, Tuple
 
 import serial
 
@@ -49,7 +50,7 @@ from usv_docking.stm32.protocol import (
     encode,
 )
 
-__all__ = ["LinkError", "LinkState", "LinkStats", "SerialLink", "open_serial"]
+__all__ = ["LinkError", "LinkState", "LinkStats", "SerialLink", "open_error_hint", "open_serial"]
 
 #: The decoder counters that :attr:`SerialLink.stats` folds in, by the same names.
 _DECODER_COUNTERS = ("framing_errors", "length_errors", "crc_errors", "version_errors", "overruns", "timeouts",
@@ -110,6 +111,36 @@ def open_serial(port: str, baudrate: int, timeout: float, write_timeout: float) 
     return serial.Serial(port, baudrate, timeout=timeout, write_timeout=write_timeout, exclusive=True)
 
 
+#: errno values of a failed open, by what the user has to do about them.
+_MISSING = (errno.ENOENT, errno.ENODEV, errno.ENXIO, errno.ENOTDIR)
+_PERMISSION = (errno.EACCES, errno.EPERM)
+_BUSY = (errno.EBUSY, errno.EAGAIN, errno.EWOULDBLOCK)
+
+
+def open_error_hint(port: str, exc: BaseException) -> Tuple[str, str]:
+    """Why ``port`` did not open and what to do, as ``(kind, sentence)``; kind is missing, permission, busy or other.
+
+    ``exc`` is what opening raised (pyserial's SerialException carries the OS errno; an
+    exclusive lock held by another process is EAGAIN).
+    """
+    code = getattr(exc, "errno", None)
+    text = str(exc)
+    if code in _MISSING:
+        return "missing", ("cannot open the STM32 port %s: no such device. Is the STM32's USB-serial adapter "
+                           "plugged in and powered? `ls -l /dev/serial/by-id/` lists the adapters; give yours with "
+                           "port:=/dev/serial/by-id/... or a udev rule's stable name (docs/commissioning.md, "
+                           "\"Serial port\")" % port)
+    if code in _PERMISSION:
+        return "permission", ("cannot open the STM32 port %s: permission denied. Add this user to the dialout group "
+                              "(`sudo usermod -aG dialout $USER`, then log out and in) or install the udev rule in "
+                              "docs/commissioning.md, \"Serial port\"" % port)
+    if code in _BUSY or "lock" in text.lower():
+        return "busy", ("cannot open the STM32 port %s: it is busy, another process has it open (a second "
+                        "controller_node, a serial console, ModemManager). `fuser -v %s` names it; stop it "
+                        "(`sudo systemctl stop ModemManager` for ModemManager)" % (port, port))
+    return "other", "cannot open the STM32 port %s: %s" % (port, text)
+
+
 class SerialLink:
     """Command/telemetry link to the STM32 over a serial port (or the simulator's pty).
 
@@ -158,6 +189,8 @@ class SerialLink:
         self.latest_telemetry: Optional[TelemetryFrame] = None
         self.latest_telemetry_time: Optional[float] = None
         self.last_error = ""
+        #: ``(kind, sentence)`` from :func:`open_error_hint` while the port fails to open, else None.
+        self.open_problem: Optional[Tuple[str, str]] = None
 
     # -- state ---------------------------------------------------------------
 
@@ -225,6 +258,7 @@ class SerialLink:
         except (OSError, ValueError) as e:  # serial.SerialException is an OSError
             self._stats.open_failures += 1
             self.last_error = "open %s failed: %s" % (self.port, e)
+            self.open_problem = open_error_hint(self.port, e)
             return False
         self._ser = ser
         self._state = LinkState.CONNECTED
@@ -236,6 +270,7 @@ class SerialLink:
             self._stats.reconnects += 1
         self._stats.opens += 1
         self.last_error = ""
+        self.open_problem = None
         return True
 
     def close(self) -> None:
