@@ -6,7 +6,7 @@
  *   TIM3    CH1 PA6 left ESC, CH2 PA7 right ESC: 1 MHz tick, so CCR = pulse width [us]
  *   LEDs    PB12 green (link/arming), PB13 red (faults), active high
  *   IWDG    ~250 ms (LSI 40 kHz / 32, reload 312), refreshed by the main loop
- *   SysTick 1 kHz, the firmware's clock
+ *   SysTick 1 kHz, the firmware's clock (100 Hz + interpolation under QEMU, see below)
  *
  * BOARD_QEMU_F100 builds for QEMU's stm32vldiscovery (an STM32F100RB: 128 KB flash, 8 KB RAM,
  * SYSCLK fixed at 24 MHz). QEMU 7.2 models its USARTs and the Cortex-M3 core (NVIC, SysTick)
@@ -26,11 +26,16 @@
 #define BOARD_HAS_CLOCK_TREE 0
 #define BOARD_TIMER_READBACK 0
 #define BOARD_SYSCLK_HZ 24000000u
+/* QEMU re-arms a late SysTick from "now", so every late tick loses time: on a loaded host a
+ * 1 kHz tick ran 10-50 % slow. Ten times fewer ticks lose ten times less; port_now_ms()
+ * interpolates the milliseconds in between from the SysTick counter. */
+#define BOARD_TICK_MS 10u
 #elif defined(BOARD_F103RC)
 #define BOARD_NAME "stm32f103rc"
 #define BOARD_HAS_CLOCK_TREE 1
 #define BOARD_TIMER_READBACK 1
 #define BOARD_SYSCLK_HZ 72000000u /* HSE 8 MHz x 9; 8 MHz on HSI if the crystal fails */
+#define BOARD_TICK_MS 1u
 #else
 #error "define BOARD_F103RC or BOARD_QEMU_F100"
 #endif

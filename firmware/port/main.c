@@ -45,7 +45,7 @@ int main(void)
 {
     const thruster_config_t cfg = THRUSTER_CONFIG_DEFAULT;
     port_init(&clocks, cfg.pwm_neutral);
-    uint32_t now = port_ms;
+    uint32_t now = port_now_ms();
     thruster_init(&logic, &cfg, now);
     proto_decoder_init(&decoder, BOARD_INTERBYTE_TIMEOUT_MS, PROTO_ACCEPT_COMMAND);
     uint32_t rx_errors_seen = 0, last_tx = now - BOARD_TELEMETRY_PERIOD_MS, last_reject = now - 1000u;
@@ -53,7 +53,7 @@ int main(void)
     for (;;) {
         uint8_t b;
         proto_frame_t f;
-        now = port_ms;
+        now = port_now_ms();
         while (port_rx_pop(&b)) {
             if (proto_decoder_feed(&decoder, b, now, &f)) {
                 thruster_on_command(&logic, &f.u.command, now);

@@ -179,9 +179,21 @@ void port_tx_pump(void)
     irq_enable();
 }
 
+static uint32_t ticks_per_ms;
+
 void SysTick_Handler(void)
 {
-    port_ms++;
+    port_ms += BOARD_TICK_MS;
+}
+
+uint32_t port_now_ms(void)
+{
+    uint32_t ms, val;
+    do { /* a tick in between re-reads both */
+        ms = port_ms;
+        val = SYST_CVR;
+    } while (ms != port_ms);
+    return ms + (SYST_RVR - val) / ticks_per_ms;
 }
 
 static void leds_init(void)
@@ -222,7 +234,8 @@ void port_init(port_clocks_t *clk, uint16_t pwm_neutral_us)
     leds_init();
     pwm_init(clk, pwm_neutral_us); /* neutral from the first period on */
     usart_init(clk);
-    SYST_RVR = clk->sysclk_hz / 1000u - 1u;
+    ticks_per_ms = clk->sysclk_hz / 1000u;
+    SYST_RVR = ticks_per_ms * BOARD_TICK_MS - 1u;
     SYST_CVR = 0;
     SYST_CSR = SYST_CSR_ENABLE | SYST_CSR_TICKINT | SYST_CSR_CLKSOURCE_CPU;
     iwdg_init();

@@ -12,12 +12,14 @@ typedef struct {
     uint8_t iwdg_reset;    /* the last reset came from the IWDG */
 } port_clocks_t;
 
-extern volatile uint32_t port_ms;         /* SysTick count [ms] */
+extern volatile uint32_t port_ms;         /* SysTick count [ms], in steps of BOARD_TICK_MS */
 extern volatile uint32_t port_rx_dropped; /* bytes lost: RX ring full */
 extern volatile uint32_t port_uart_overruns; /* bytes lost in the USART (ORE) */
 extern uint32_t port_tx_dropped;          /* telemetry frames dropped: TX ring full */
 
 void port_init(port_clocks_t *clk, uint16_t pwm_neutral_us);
+/* Milliseconds since boot, to the ms (the SysTick count plus the counter's progress). */
+uint32_t port_now_ms(void);
 /* Next received byte: 1 and *b, or 0 when the RX ring is empty. */
 int port_rx_pop(uint8_t *b);
 /* Queue a whole frame for sending, or drop it whole (returns 0) if the TX ring lacks room. */
