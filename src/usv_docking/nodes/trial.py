@@ -6,6 +6,8 @@ hull contacts, and ends at DOCKED + a settle time, ABORTED, or the timeout.
 Success is the trials' rule: the hull footprint fully inside the 1.5 × 1.5 m
 docking area with heading error ≤ 20°, within the timeout, with no hull contact
 faster than 0.5 m/s. Prints the outcome (and, with ``--json``, a JSON line).
+With ``--report PNG`` the run is recorded to a rosbag beside it (the topics of
+:data:`usv_docking.viz.report.REPORT_TOPICS`) and its docking report is written.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import json
 import math
 import os
 import re
+import signal
 import socket
 import subprocess
 import sys
@@ -68,7 +71,7 @@ def outcome_record(result: Dict) -> Dict:
 def run_trial(seed: int, start: List[float], estimator: str = "oracle", timeout: float = 120.0,
               realtime_factor: float = 1.0, camera: Optional[bool] = None, settle: float = 3.0,
               extra_args: Optional[List[str]] = None, wall_limit: float = 600.0,
-              record_estimates: bool = False) -> Dict:
+              record_estimates: bool = False, bag: Optional[str] = None) -> Dict:
     """Run one docking trial in a fresh master; returns the outcome as a dict.
 
     ``record_estimates``: the result also has ``estimates``, every DockPoseEstimate the
@@ -76,6 +79,9 @@ def run_trial(seed: int, start: List[float], estimator: str = "oracle", timeout:
     terms]`` (the dock in W and in B, row-major 3x3 over x, y, yaw), and ``true_dock``,
     the dock's true pose in the simulator's frame (that of ``path``): with the path, enough
     to replay the DockFilter offline and score it against the truth.
+
+    ``bag``: record the run there (``rosbag record`` of the report's topics, lz4), for
+    :func:`usv_docking.viz.report.write_report`.
     """
     port = free_port()
     env = dict(os.environ, ROS_MASTER_URI="http://localhost:%d" % port, ROS_IP="127.0.0.1", ROS_HOSTNAME="localhost")
@@ -89,9 +95,22 @@ def run_trial(seed: int, start: List[float], estimator: str = "oracle", timeout:
             "port:=%s" % os.path.join(home, "trial_%d" % port, "tty")] + list(extra_args or [])
     log = open(os.path.join(home, "trial_%d.log" % port), "w")
     launch = subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT)
+    recorder = None
+    if bag:
+        from usv_docking.viz.report import REPORT_TOPICS
+
+        os.makedirs(os.path.dirname(os.path.abspath(bag)), exist_ok=True)
+        recorder = subprocess.Popen(["rosbag", "record", "--lz4", "-O", bag, "__name:=trial_record"]
+                                    + list(REPORT_TOPICS), env=env, stdout=log, stderr=subprocess.STDOUT)
     try:
         return _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_estimates)
     finally:
+        if recorder is not None:
+            recorder.send_signal(signal.SIGINT)  # rosbag closes the bag (index written) on SIGINT
+            try:
+                recorder.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                recorder.kill()
         launch.terminate()
         try:
             launch.wait(timeout=30)
@@ -233,6 +252,8 @@ def main(argv=None) -> int:
     p.add_argument("--wind", type=float, help="mean wind speed [m/s] [config/sim_world.yaml]")
     p.add_argument("--rviz", action="store_true", help="watch it: sim.launch's rviz:=true (config/docking.rviz)")
     p.add_argument("--json", action="store_true", help="also print the outcome as one JSON line")
+    p.add_argument("--report", metavar="PNG", help="record the run (rosbag beside PNG, .bag) and write its "
+                   "docking report there")
     a = p.parse_args(argv)
     extra = []
     if a.model:
@@ -241,7 +262,8 @@ def main(argv=None) -> int:
         extra.append("wind_speed:=%.3f" % a.wind)
     if a.rviz:
         extra.append("rviz:=true")
-    r = run_trial(a.seed, a.start, a.estimator, a.timeout, a.realtime_factor, extra_args=extra)
+    bag = os.path.splitext(a.report)[0] + ".bag" if a.report else None
+    r = run_trial(a.seed, a.start, a.estimator, a.timeout, a.realtime_factor, extra_args=extra, bag=bag)
     if "final_pos_err_m" in r:
         print("docking_trial: %s — %s in %s s; final %.2f m from the dock pose (%.2f m off the axis), "
               "heading error %.1f deg; %d contacts (max %.2f m/s); estimates %d accepted, %d rejected"
@@ -253,6 +275,11 @@ def main(argv=None) -> int:
         print("docking_trial: FAILURE — no ground truth received (%s)" % r["outcome"])
     if a.json:
         print(json.dumps(outcome_record(r)))
+    if a.report:
+        from usv_docking.viz.report import write_report
+
+        print("docking_trial: report %s (bag %s)" % (write_report(bag, a.report, title="docking_trial seed %d, %s"
+                                                                   % (a.seed, a.estimator)), bag))
     return 0 if r["success"] else 1
 
 
