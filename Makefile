@@ -81,13 +81,15 @@ test: setup links
 # fisheye and drives the loop. DEMO_ESTIMATOR=oracle takes the dock estimates from
 # the simulator's ground truth plus noise instead (perception separated from control).
 DEMO_ESTIMATOR ?= ndpe
-# RVIZ=1 shows it in rviz (config/docking.rviz) while it runs.
+# RVIZ=1 shows it in rviz (config/docking.rviz) while it runs. The run's bag and its docking
+# report (docking_report) go to build/demo/; the last line printed names the report's PNG.
 RVIZ ?=
 DEMO_SAYS_ndpe := (the shipped model models/ndpe.pt on the simulated fisheye)
 DEMO_SAYS_oracle := (simulator ground truth + noise)
 demo: setup links
 	@echo "demo: estimator $(DEMO_ESTIMATOR) $(DEMO_SAYS_$(DEMO_ESTIMATOR))"
-	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home rosrun usv_docking docking_trial --estimator $(DEMO_ESTIMATOR) --seed 5 --start 6.0 1.5 0.6$(if $(RVIZ), --rviz)
+	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home rosrun usv_docking docking_trial --estimator $(DEMO_ESTIMATOR) --seed 5 --start 6.0 1.5 0.6$(if $(RVIZ), --rviz) \
+	  --report $(BUILD)/demo/docking_report.png
 
 # Benchmarks: JSON under bench/results/, one summary line last.
 bench-sim: setup links
