@@ -74,6 +74,7 @@
           output="screen" required="true">
       <param name="pairs" value="$(arg pairs)"/>
       <param name="pairs_per_scene" value="$(arg pairs_per_scene)"/>
+      <param name="output_dir" value="$(arg output_dir)"/>
     </node>
   </group>
 </launch>

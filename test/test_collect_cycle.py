@@ -45,6 +45,13 @@ def test_collect_launch_cycles_scenes_until_n_pairs(tmp_path):
     text = (tmp_path / "launch.log").read_text()
     assert rc == 0, text[-3000:]
     assert "collect_cycler: done" in text, text[-3000:]
+    # A normal end reads as one: no roslaunch "REQUIRED process has died", no traceback.
+    assert "has died" not in text and "Traceback" not in text, text[-3000:]
+    assert "ending the launch" in text and str(out) in text
+    # What happened to the pairs is summed up by reason, not logged pair by pair.
+    closed = [ln for ln in text.splitlines() if "data_logger: closed;" in ln]
+    assert len(closed) == 1 and " pairs: " in closed[0] and "kept" in closed[0], closed
+    assert "filtered a pair" not in text and text.count("dropped the oldest") <= 1
 
     scenes = sorted(glob.glob(str(out / "scene_*")))
     # 45 pairs at 20 per scene: 2 or 3 scenes (the logger reports rows once a second, so a scene

@@ -1,13 +1,15 @@
 """collect_cycler_node: scene after scene in one simulated data collection, until ``~pairs`` pairs.
 
-Started by ``collect.launch sim:=true pairs:=N`` (required: the launch ends
-when it does). It reads the data logger's ``/diagnostics`` (scene folder and
+Started by ``collect.launch sim:=true pairs:=N``. It reads the data logger's ``/diagnostics`` (scene folder and
 rows); after ``~pairs_per_scene`` rows it stops the logger, calls the
 simulator's ``new_scene`` service (the next seeded dock, shoreline and look,
 the boat docked in it, the VIO restarted), waits ``~settle`` s of simulated
 time so that only new-scene odometry is left in the synchronizer, marks the
 dock (a new scene folder) and starts recording again. After ``~pairs`` rows in
-all it stops the logger and exits 0. The logic is
+all it stops the logger, says where the data is, and ends the launch the way Ctrl-C
+does (SIGINT to the roslaunch that started it; ``~end_launch``), so that a normal end
+reads as one; it is also ``required`` in collect.launch, so that a crash of it ends
+the launch too (as roslaunch's "REQUIRED process has died"). The logic is
 :class:`usv_docking.dataset.cycler.SceneCycler`.
 
 Subscribes
@@ -18,12 +20,17 @@ Calls
 Parameters
     ``~pairs`` (int, required), ``~pairs_per_scene`` (int, 400), ``~settle``
     (s, 1.0), ``~logger`` (str, ``data_logger``), ``~logger_name`` (str,
-    ``data_logger``), ``~new_scene_service`` (str, ``sim/new_scene``).
+    ``data_logger``), ``~new_scene_service`` (str, ``sim/new_scene``),
+    ``~end_launch`` (bool, true: end the roslaunch that started this node when done),
+    ``~output_dir`` (str, only for the last line: where the data is).
 """
 
 from __future__ import annotations
 
+import os
+import signal
 import threading
+import time
 
 import rospy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -88,7 +95,10 @@ class CollectCyclerNode:
             action = c.update(scene, rows)
             if action == FINISH:
                 self.call("stop", self.calls["stop"])
-                rospy.loginfo("collect_cycler: done: %d pairs in %d scenes", c.total, c.scenes)
+                where = param("output_dir", "", str)
+                rospy.loginfo("collect_cycler: done: %d pairs in %d scenes%s; ending the launch", c.total, c.scenes,
+                              " in " + os.path.expanduser(where) if where else "")
+                self.end_launch()
                 rospy.signal_shutdown("collected %d pairs" % c.total)
                 return
             if action == NEXT_SCENE:
@@ -101,6 +111,34 @@ class CollectCyclerNode:
                     c.switch_failed()
                     self.call("start", self.calls["start"])
                     rospy.sleep(2.0)
+
+
+    def end_launch(self):
+        """Ctrl-C for the roslaunch that started this node: every node stops, the launch exits 0."""
+        if not param("end_launch", True, bool):
+            return
+        parent = launcher_pid()
+        if parent is None:
+            return  # started by hand (rosrun): only this node ends
+        os.kill(parent, signal.SIGINT)
+        # roslaunch now stops every node, this one included; a required node that exited first
+        # would read as a crash, so wait to be stopped (or give up after a while).
+        deadline = time.monotonic() + 30.0  # wall time: the simulator's /clock stops with it
+        while not rospy.is_shutdown() and time.monotonic() < deadline:
+            time.sleep(0.2)
+
+
+def launcher_pid():
+    """The pid of the roslaunch (or rostest) that started this process, else None."""
+    ppid = os.getppid()
+    try:
+        with open("/proc/%d/cmdline" % ppid, "rb") as f:
+            argv = f.read().split(b"\0")
+    except OSError:
+        return None
+    if any(os.path.basename(a.decode("utf-8", "replace")) in ("roslaunch", "rostest") for a in argv[:2]):
+        return ppid
+    return None
 
 
 def main():

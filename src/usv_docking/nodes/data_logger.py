@@ -33,6 +33,9 @@ Parameters (config/data_logger.yaml, config/frames.yaml; defaults in
     and continue it with its own dock pose instead of marking a new one.
     ``~flush_interval`` (s, 1.0): the table and image folder are fsync'd at least this often.
     ``~fsync_images`` (bool, true): fsync every image before its rename.
+    ``~summary_interval`` (s, 30, wall time): how often one line says what happened to the pairs since
+    the last one (kept, each rejection reason, queue drops; a hint when one reason took most); a
+    broken input (wrong encoding, NaN odometry, ...) and a full worker queue are also said once when first seen.
     ``~png_level`` (0..9, 1): zlib level of the PNGs.
     ``~filters`` (dict, {}): pair filter thresholds, the fields of
     :class:`usv_docking.dataset.labels.LabelerConfig` (units there and in the YAML).
@@ -61,10 +64,10 @@ from usv_docking.dataset.pairing import (
     LoggerSettings,
     PairRecorder,
     RecorderError,
-    format_counts,
     make_synchronizer,
 )
 from usv_docking.dataset.store import DatasetError
+from usv_docking.dataset.summary import HINTS, dominant_reason, pair_summary
 from usv_docking.dock_memory import DockMemoryError
 from usv_docking.nodes.common import ConfigError, run_node
 
@@ -72,6 +75,8 @@ from usv_docking.nodes.common import ConfigError, run_node
 POLL_PERIOD = 0.2
 #: How long a service waits for the worker [s].
 COMMAND_TIMEOUT = 10.0
+#: Default of ``~summary_interval`` [s, wall]: how often what happened to the pairs is logged, in one line.
+SUMMARY_INTERVAL = 30.0
 
 
 class _Command:
@@ -115,6 +120,10 @@ class DataLoggerNode:
         self._stopping = threading.Event()
         self._snapshot = self._make_snapshot()
         self._last_pair_wall = None
+        self._said = set()  # broken-input reasons already warned about
+        self._summary_interval = float(rospy.get_param("~summary_interval", SUMMARY_INTERVAL))
+        self._summary_at = self._summary_from = time.monotonic()
+        self._summary_counts = {}
 
         self.updater = Updater()
         self.updater.setHardwareID("none")
@@ -162,11 +171,10 @@ class DataLoggerNode:
     def _on_pair(self, image_msg, odom_msg):
         if self.queue.put((image_msg, odom_msg)):
             self.recorder.count("queue_drops")
-            rospy.logwarn_throttle(
-                2.0,
-                "data_logger: worker queue full (%d pairs): dropped the oldest pair (%d dropped so far)"
-                % (self.queue.maxsize, self.queue.dropped),
-            )
+            if self.queue.dropped == 1:  # said once; the summary counts the rest
+                rospy.logwarn("data_logger: worker queue full (%d pairs): dropping the oldest pairs, counted in the "
+                              "summary every %.0f s: %s" % (self.queue.maxsize, self._summary_interval,
+                                                            HINTS["queue_drops"]))
 
     # -- services ----------------------------------------------------------------
 
@@ -260,16 +268,31 @@ class DataLoggerNode:
         if result is None:
             return
         if result.reason is not None:
-            if result.reason in BAD_INPUT_REASONS:
-                rospy.logwarn_throttle(
-                    5.0, "data_logger: dropped a pair: %s (%s)" % (result.reason, format_counts(r.totals()))
-                )
-            else:
-                rospy.loginfo_throttle(
-                    10.0, "data_logger: filtered a pair: %s (%s)" % (result.reason, format_counts(r.totals()))
-                )
+            # Broken input is said once per reason; normal filtering only in the summary.
+            if result.reason in BAD_INPUT_REASONS and result.reason not in self._said:
+                self._said.add(result.reason)
+                rospy.logwarn("data_logger: dropped a pair: %s: %s (further ones counted in the summary)"
+                              % (result.reason, HINTS.get(result.reason, "")))
         elif r.totals().get("write_errors", 0) > errors:
             rospy.logerr_throttle(5.0, "data_logger: could not write a pair: %s" % r.last_error)
+        self._maybe_summarise()
+
+    def _maybe_summarise(self, force=False):
+        """Every ``~summary_interval``: one line of what happened to the pairs since the last one (worker thread)."""
+        now = time.monotonic()
+        if not force and now - self._summary_at < self._summary_interval:
+            return
+        totals = self.recorder.totals()
+        since = self._summary_counts
+        self._summary_at, self._summary_counts = now, totals
+        if totals.get("received", 0) + totals.get("queue_drops", 0) == \
+                since.get("received", 0) + since.get("queue_drops", 0):
+            return
+        line = pair_summary(totals, since)
+        dom = dominant_reason({k: v - since.get(k, 0) for k, v in totals.items()})
+        log = rospy.logwarn if dom and dom[0] in BAD_INPUT_REASONS + ("queue_drops",) else rospy.loginfo
+        log("data_logger: last %.0f s: %s", now - self._summary_from, line)
+        self._summary_from = now
 
     def _make_snapshot(self):
         r = self.recorder
@@ -313,7 +336,8 @@ class DataLoggerNode:
         self.queue.wake()
         self.worker.join(timeout=15.0)
         snap = self._snapshot
-        rospy.loginfo("data_logger: closed; %d rows in %s; %s", snap["rows"], snap["scene"] or "-", format_counts(snap["counts"]))
+        rospy.loginfo("data_logger: closed; %d rows in %s; in all %s", snap["rows"], snap["scene"] or "-",
+                      pair_summary(snap["counts"]))
 
 
 def _build():
