@@ -14,7 +14,9 @@ Writes bench/results/docking.json and bench/results/docking_trajectories.png;
 the last line printed is the summary. Each trial's belief trace (every 0.5 s)
 and its events (every change of phase or of what FINAL is doing, with the
 supervisor's reason and the true pose) go to build/bench/NAME_METHOD_traces.json; ``--record-estimates`` also keeps
-every dock estimate and the true dock in build/bench/NAME_METHOD_estimates.json.
+every dock estimate and the true dock in build/bench/NAME_METHOD_estimates.json. Every trial is recorded
+(build/bench/NAME_METHOD_seedN.bag); a failed one keeps its bag and gets its docking report beside it
+(``docking_report``, NAME_METHOD_seedN.png, its path in the trial's ``report``).
 """
 
 from __future__ import annotations
@@ -127,6 +129,24 @@ def _model_info(path):
         return {"path": path, "error": str(e)}
 
 
+def report_failure(trial, bag, title):
+    """A failed trial's docking report beside its bag (build/bench/, the path in ``report``); a docked one's
+    bag is deleted."""
+    if trial["success"]:
+        if os.path.exists(bag):
+            os.remove(bag)
+        return
+    from rosbag.bag import ROSBagException
+
+    from usv_docking.viz.report import write_report
+
+    try:
+        trial["report"] = os.path.relpath(write_report(bag, title=title), ROOT)
+        print("  docking report: %s" % trial["report"], flush=True)
+    except (OSError, ValueError, ROSBagException) as e:  # a trial that never published a DockingState has nothing to report
+        print("  no docking report: %s" % e, flush=True)
+
+
 def main(argv=None):
     import multiprocessing
 
@@ -166,14 +186,18 @@ def main(argv=None):
         # The NDPE runs on camera images in real time; the others can go faster than real time.
         rtf = min(a.realtime_factor, 1.0) if method == "ndpe" else a.realtime_factor
         for k, s in enumerate(starts):
+            # Every trial is recorded; a failed one keeps its bag and gets its docking report.
+            bag = os.path.join(ROOT, "build", "bench", "%s_%s_seed%d.bag" % (a.out, method, s["seed"]))
             # A fresh process per trial: rospy talks to one master per process.
             with ctx.Pool(1, maxtasksperchild=1) as pool:
                 r = pool.apply(run_trial, (s["seed"], s["start"]), dict(
                     estimator=method, timeout=120.0, realtime_factor=rtf, record_estimates=a.record_estimates,
+                    bag=bag,
                     extra_args=["wind_speed:=%.3f" % s["wind"]] + (
                         ["model:=" + os.path.abspath(a.model)] if (a.model and method == "ndpe") else [])))
             r.update(wind=s["wind"], start_distance=s["distance"], start_bearing_deg=s["bearing_deg"],
                      start_heading_error_deg=s["heading_error_deg"])
+            report_failure(r, bag, "%s %s seed %d" % (a.out, method, s["seed"]))
             per.append(r)
             # Progress on disk after every trial (NAME.partial.json), so a stopped run keeps its trials.
             partial = {"partial": True, "method": method, "done": len(per), "of": len(starts),
