@@ -193,3 +193,45 @@ def test_cli(source, tmp_path, capsys):
     assert augment.main([source, out, "--families", "snow"]) == 2
     assert augment.main([source, out, "--families", "fog"]) == 2  # exists
     assert "already exists" in capsys.readouterr().err
+
+
+def test_cli_says_up_front_how_many_images_and_about_how_long(source, tmp_path, capsys):
+    out = str(tmp_path / "plan")
+    assert augment.main([source, out, "--config", CONFIG_YAML, "--families", "fog,rain", "--workers", "1"]) == 0
+    cap = capsys.readouterr()
+    first = cap.out.splitlines()[0]
+    assert first.startswith("augment: 20 images to write into %s" % out), cap.out
+    assert "about " in first and " s" in first
+    # Under pytest stderr is no terminal: progress comes as plain lines (the last one at the end), no bar.
+    lines = [ln for ln in cap.err.splitlines() if ln.startswith("augment: ")]
+    assert lines and lines[-1].startswith("augment: 20 of 20 images (100 %)"), cap.err
+    assert "\r" not in cap.err
+
+
+def test_line_progress_prints_at_most_every_interval_and_the_end():
+    import io
+
+    now = [0.0]
+    buf = io.StringIO()
+    p = augment.LineProgress(buf, interval=30.0, clock=lambda: now[0])
+    for i in range(1, 101):
+        now[0] = i * 1.0  # one image a second
+        p(i, 100)
+    lines = buf.getvalue().splitlines()
+    assert len(lines) == 4, lines  # at 30, 60, 90 s and the last image
+    assert lines[0].startswith("augment: 30 of 100 images (30 %), 1.0 images/s, about 70 s left")
+    assert lines[-1].startswith("augment: 100 of 100 images (100 %)")
+
+
+def test_estimate_is_of_the_right_size(source, tmp_path):
+    from usv_docking.dataset.store import load_dataset
+
+    cfg = augment.load_config(CONFIG_YAML)
+    scene = load_dataset([source]).scenes[0]
+    image = scene.image_path(scene.records[0])
+    n = len(cfg.families)
+    one = augment.estimate_seconds(image, cfg, n, 1)  # one image per family
+    hundred = augment.estimate_seconds(image, cfg, 100 * n, 1)
+    assert one > 0
+    # Each call times the families afresh, so the ratios are rough: generous bounds.
+    assert 5 * one < hundred < 2000 * one, (one, hundred)

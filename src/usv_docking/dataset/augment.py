@@ -42,7 +42,7 @@ import os
 import sys
 import time
 import warnings
-from typing import Any, Deque, Dict, Iterator, List, NamedTuple, Optional, Sequence, Tuple
+from typing import Any, Callable, Deque, Dict, Iterator, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 import yaml
@@ -280,6 +280,47 @@ def _run_task(task: _Task) -> bytes:
     return encode_png(out, _WORKER["png_level"])
 
 
+def estimate_seconds(sample_image: str, config: AugmentConfig, total: int, workers: int) -> float:
+    """About how long ``total`` images take: each family timed once on ``sample_image``, spread over the workers."""
+    _init_worker(config.families, config.png_level)
+    t0 = time.monotonic()
+    fams = list(config.families)
+    for i, fam in enumerate(fams):
+        _run_task(_Task(sample_image, fam, i))
+    per_image = (time.monotonic() - t0) / max(1, len(fams))
+    usable = max(1, min(int(workers), os.cpu_count() or 1))
+    return per_image * total / usable
+
+
+class LineProgress:
+    """Progress as a plain line every ``interval`` seconds (for logs: no carriage returns)."""
+
+    def __init__(self, out: Any, interval: float = 30.0, clock: Callable[[], float] = time.monotonic):
+        self.out, self.interval, self.clock = out, float(interval), clock
+        self.t0 = self.last = clock()
+
+    def __call__(self, done: int, total: int) -> None:
+        now = self.clock()
+        if now - self.last < self.interval and done < total:
+            return
+        self.last = now
+        rate = done / max(1e-9, now - self.t0)
+        left = (total - done) / rate if rate > 0 else float("inf")
+        print("augment: %d of %d images (%.0f %%), %.1f images/s, about %s left"
+              % (done, total, 100.0 * done / max(1, total), rate, format_duration(left)), file=self.out, flush=True)
+
+
+def format_duration(seconds: float) -> str:
+    """``45 s``, ``7 min``, ``2.5 h``."""
+    if not seconds < float("inf"):
+        return "unknown"
+    if seconds < 90:
+        return "%.0f s" % seconds
+    if seconds < 5400:
+        return "%.0f min" % (seconds / 60.0)
+    return "%.1f h" % (seconds / 3600.0)
+
+
 def _bounded_imap(pool: Any, tasks: Iterator[_Task], window: int) -> Iterator[bytes]:
     # Pool.imap would queue every task at once and buffer results without bound
     # (a 2 K-image dataset is GBs of PNGs); keep at most `window` in flight, in order.
@@ -314,9 +355,14 @@ def augment_dataset(
     seed: int = 0,
     workers: int = 1,
     progress: bool = False,
+    on_plan: Optional[Callable[[int, float], None]] = None,
+    on_progress: Optional[Callable[[int, int], None]] = None,
 ) -> AugmentReport:
     """Write an augmented copy of every valid row of the scenes under ``inputs`` into ``out_root``.
 
+    ``progress``: a tqdm bar (for a terminal). ``on_plan(total, seconds)``: called once before
+    anything is written, with the number of images it will write and an estimate of how long
+    that takes (:func:`estimate_seconds`). ``on_progress(done, total)``: after every image.
     Raises :class:`AugmentError` if an output scene folder already exists
     (never appends to or overwrites a dataset).
     """
@@ -347,6 +393,9 @@ def augment_dataset(
                     yield _Task(scene.image_path(rec), fam, image_seed(seed, scene.name, rec.index, fam, c))
 
     total = sum(len(s.records) for s, _, _ in plan) * config.copies
+    if on_plan is not None:
+        first = next((s.image_path(s.records[0]) for s, _, _ in plan), None)
+        on_plan(total, estimate_seconds(first, config, total, workers) if first else 0.0)
     t0 = time.monotonic()
     per_family = {f: 0 for f in config.families}
     written: List[str] = []
@@ -392,6 +441,8 @@ def augment_dataset(
                         per_family[fam] += 1
                         if bar is not None:
                             bar.update(1)
+                        if on_progress is not None:
+                            on_progress(sum(per_family.values()), total)
             written.append(out_dir)
     finally:
         if bar is not None:
@@ -468,6 +519,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--copies", type=int, help="augmented copies per family and image (overrides the config)")
     parser.add_argument("--preview", metavar="PNG", help="also write a preview grid of the first input image")
     parser.add_argument("--preview-only", action="store_true", help="write only the preview, no dataset")
+    parser.add_argument("--progress", choices=("auto", "bar", "lines", "none"), default="auto",
+                        help="a bar (terminal), a line every 30 s (logs), or none; auto: bar on a terminal [auto]")
     args = parser.parse_args(argv)
 
     try:
@@ -500,7 +553,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             print("preview: %s" % args.preview)
         if args.preview_only:
             return 0
-        report = augment_dataset(args.inputs, args.output, config, seed=args.seed, workers=args.workers, progress=True)
+        mode = args.progress
+        if mode == "auto":
+            mode = "bar" if sys.stderr.isatty() else "lines"
+
+        def plan(total, seconds):
+            print("augment: %d images to write into %s (%d families x %d copies), about %s with %d worker(s)"
+                  % (total, args.output, len(config.families), config.copies, format_duration(seconds), args.workers),
+                  flush=True)
+
+        report = augment_dataset(args.inputs, args.output, config, seed=args.seed, workers=args.workers,
+                                 progress=mode == "bar", on_plan=plan,
+                                 on_progress=LineProgress(sys.stderr) if mode == "lines" else None)
     except (AugmentError, DatasetError) as e:
         print("error: %s" % e, file=sys.stderr)
         return 2
