@@ -7,7 +7,6 @@
 #include "../core/thruster.h"
 #include "board.h"
 #include "port.h"
-#include "stm32f1.h"
 
 static proto_decoder_t decoder;
 static thruster_t logic;
@@ -80,6 +79,6 @@ int main(void)
         port_tx_pump();
         leds(now, thruster_faults(&logic), last_reject);
         port_watchdog_refresh();
-        wait_for_interrupt();
+        port_idle();
     }
 }

@@ -139,6 +139,16 @@ void USART1_IRQHandler(void)
     }
 }
 
+void port_idle(void)
+{
+    /* With interrupts masked, a byte that arrived after the main loop's last look is still
+     * seen here, and WFI wakes on an interrupt pending behind PRIMASK: no sleeping on a byte. */
+    irq_disable();
+    if (rx_tail == rx_head)
+        wait_for_interrupt();
+    irq_enable();
+}
+
 int port_rx_pop(uint8_t *b)
 {
     if (rx_tail == rx_head)

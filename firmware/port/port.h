@@ -31,6 +31,8 @@ void port_pwm_set(uint16_t left_us, uint16_t right_us);
 void port_pwm_readback(uint16_t out[2]);
 void port_leds(int green, int red);
 void port_watchdog_refresh(void);
+/* Sleep until the next interrupt unless a received byte is already waiting. */
+void port_idle(void);
 /* Supply voltage [mV]; 0 = not measured (no ADC channel wired yet). */
 uint16_t port_supply_mv(void);
 
