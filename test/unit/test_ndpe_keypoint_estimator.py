@@ -99,3 +99,49 @@ def test_the_cameras_own_calibration_is_used_and_a_foreign_one_refused(path):
     with pytest.raises(NdpeError, match="640x480"):
         est.set_camera(FisheyeCamera(640, 480, 285.0, 285.0, 320.0, 240.0))
     assert est.camera.fx == 280.0  # a refused camera_info changes nothing
+
+
+def _tables(n_near=200, n_far=60, seed=0):
+    """Fits like the estimator's: good near answers with honest covariances, far ones with a shared error
+    the residual covariance does not see, and a few absent-dock answers that only a strict rms gate drops."""
+    rng = np.random.default_rng(seed)
+    n = n_near + n_far + 10
+    truth = np.zeros((n, 3))
+    dist = np.r_[rng.uniform(1, 5, n_near), rng.uniform(9, 11, n_far), rng.uniform(2, 4, 10)]
+    truth[:, 0] = dist
+    visible = np.r_[np.ones(n_near + n_far, bool), np.zeros(10, bool)]
+    sig = np.r_[0.01 * dist[:n_near], 0.1 * np.ones(n_far), 0.02 * np.ones(10)]
+    err = np.r_[rng.normal(0, 1, n_near) * sig[:n_near], rng.normal(0, 1.5, n_far), np.zeros(10)]
+    pose = truth.copy()
+    pose[:, 1] += err
+    cov = np.zeros((n, 3, 3))
+    cov[:, 0, 0] = cov[:, 1, 1] = sig ** 2
+    cov[:, 2, 2] = 1e-4
+    rms = np.r_[rng.uniform(0.5, 1.5, n_near + n_far), 2.5 * np.ones(10)]
+    t = {"index": np.arange(n), "n_det": np.full(n, 10), "n_in": np.full(n, 10), "rms": rms, "pose": pose, "cov": cov}
+    return {0.4: t}, truth, visible
+
+
+def test_gates_answer_the_most_with_none_confidently_wrong():
+    from usv_docking.ndpe.keypoint_estimator import choose_gates
+    tables, truth, visible = _tables()
+    grid = {"score_threshold": (0.4,), "max_rms_px": (2.0, 3.0), "min_inlier_fraction": (0.0,),
+            "min_keypoints": (5,), "max_range_m": (100.0,), "range_sigma_10m": (0.0, 1.0, 2.0),
+            "range_yaw_10m_deg": (0.0,)}
+    rows = []
+    pnp, fig = choose_gates(tables, truth, visible, grid, table=rows)
+    assert fig["dev_confident_wrong"] == 0
+    assert pnp["max_rms_px"] == 2.0  # 3 px lets the absent-dock answers through
+    # Without the range term the far answers' sigma (0.1 m) would be confident and 1.5 m wrong:
+    # keeping them needs the term, so it is chosen and every dock frame is answered.
+    assert pnp["range_sigma_10m"] > 0 and fig["dev_answered"] == 260
+    no_term = [r for r in rows if r[1] == 2.0 and r[5] == 0.0]
+    assert no_term and no_term[0][8] > 0
+    assert 0.93 <= fig["dev_coverage_2sigma"] <= 0.97
+
+
+def test_the_range_term_grows_with_distance_and_is_zero_when_off():
+    from usv_docking.ndpe.keypoint_estimator import range_covariance
+    assert np.allclose(range_covariance(10.0, 1.0, 10.0), np.diag([1.0, 1.0, math.radians(10.0) ** 2]))
+    assert np.allclose(range_covariance(5.0, 1.0, 0.0)[0, 0], (1.0 * 0.125) ** 2)
+    assert not range_covariance(8.0, 0.0, 0.0).any()

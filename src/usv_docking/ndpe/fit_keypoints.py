@@ -206,8 +206,8 @@ def train(frames: Dict[str, np.ndarray], out: str, dock: DockModel, steps: Optio
 def main(argv: Optional[Sequence[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog="ndpe_train_keypoints", description=__doc__.splitlines()[0])
     ap.add_argument("frames", nargs="*", help="training frame sets (.npz from ndpe_keypoint_data)")
-    ap.add_argument("--dev", required=True, help="development frames (.npz): the gates and the covariance scale "
-                                                 "are tuned on them")
+    ap.add_argument("--dev", required=True, nargs="+", help="development frame sets (.npz, full resolution): the "
+                                                            "gates and the covariance model are tuned on them")
     ap.add_argument("--out", required=True, help="output estimator checkpoint (.pt)")
     ap.add_argument("--tune", metavar="CKPT", help="only tune CKPT's gates and covariance scale on --dev, "
                                                    "write --out")
@@ -224,9 +224,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from usv_docking.ndpe.keypoint_estimator import build_checkpoint, calibrate, validate  # the rollout side
 
     if a.tune:
-        ckpt = calibrate(validate(read_checkpoint_file(a.tune), a.tune), load_frames([a.dev]), progress=True)
+        ckpt = calibrate(validate(read_checkpoint_file(a.tune), a.tune), load_frames(a.dev), progress=True)
+        ckpt["metrics"]["dev_sets"] = [os.path.basename(p) for p in a.dev]
         save_checkpoint(ckpt, a.out)
-        print("ndpe_train_keypoints: tuned %s on %s: %s -> %s" % (a.tune, a.dev, ckpt["pnp"], a.out))
+        print("ndpe_train_keypoints: tuned %s on %s: %s, dev %s -> %s"
+              % (a.tune, " ".join(a.dev), ckpt["pnp"], ckpt["metrics"], a.out))
         return 0
     if not a.frames:
         ap.error("training frame sets are needed (or --tune CKPT)")
@@ -234,12 +236,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     frames = load_frames(a.frames)
     res = train(frames, a.out, dock, steps=a.steps, minutes=a.minutes, batch=a.batch, lr=a.lr, width=a.width,
                 seed=a.seed, resume=a.resume, threads=a.threads)
-    dev = load_frames([a.dev])
+    dev = load_frames(a.dev)
     ckpt = build_checkpoint(res["net"], dock, train_info={"frames": [os.path.basename(p) for p in a.frames],
                                                           "n_frames": int(len(frames["image"])),
                                                           "steps": res["steps"], "batch": a.batch, "lr": a.lr,
                                                           "width": a.width})
     ckpt = calibrate(ckpt, dev, progress=True)
+    ckpt["metrics"]["dev_sets"] = [os.path.basename(p) for p in a.dev]
     save_checkpoint(ckpt, a.out)
     print("ndpe_train_keypoints: wrote %s (%s), gates and covariance scale %s" % (a.out, ckpt["model_id"],
                                                                                  ckpt["pnp"]))

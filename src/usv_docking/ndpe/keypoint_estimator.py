@@ -16,9 +16,11 @@ What runs on the boat (no rospy, nothing from the simulator)::
 3. :func:`~usv_docking.ndpe.dock_pnp.solve_dock_pose` fits ``B_T_D`` through the
    camera's own Kannala-Brandt model and the mount, with a covariance from
    the residuals times ``pnp.cov_scale`` (calibrated on development frames).
+   A term that grows with the dock's distance (:func:`range_covariance`) is added.
 4. No estimate (``None``) when fewer than ``pnp.min_keypoints`` keypoints are
-   found, PnP fails, or the fit's RMS residual exceeds ``pnp.max_rms_px``: a
-   frame without the dock gives nothing rather than a guess.
+   found, PnP fails, the fit's RMS residual exceeds ``pnp.max_rms_px`` or the dock
+   is further than ``pnp.max_range_m``: a frame without the dock gives nothing
+   rather than a guess.
 
 Checkpoint (``format: usv_docking.ndpe_keypoints/1``), plain types and tensors
 (``torch.load(weights_only=True)``)::
@@ -31,8 +33,9 @@ Checkpoint (``format: usv_docking.ndpe_keypoints/1``), plain types and tensors
     camera          the calibration it was trained around (width, height, fx, fy, cx, cy, distortion, fov_deg)
     mount           base_T_optical: {"R": 3x3, "t": 3}
     input           {"scale": 0.5, "mean": 0.45, "std": 0.25}
-    pnp             {"score_threshold", "min_keypoints", "max_rms_px", "min_inlier_fraction",
-                     "min_pixel_sigma", "cov_scale"}: the gates and the covariance scale, tuned on dev frames
+    pnp             {"score_threshold", "min_keypoints", "max_rms_px", "min_inlier_fraction", "max_range_m",
+                     "min_pixel_sigma", "cov_scale", "range_sigma_10m", "range_yaw_10m_deg"}: the gates and
+                     the covariance model, tuned on dev frames
     train, metrics  how it was trained; development-set figures
 """
 
@@ -58,13 +61,20 @@ from usv_docking.ndpe.infer import Estimate
 from usv_docking.ndpe.keypoint_model import INPUT_MEAN, INPUT_STD, KeypointNet, decode
 from usv_docking.ndpe.preprocess import NdpeError, PreprocessError
 
-__all__ = ["FORMAT", "KeypointEstimator", "build_checkpoint", "calibrate", "weights_sha256", "DEFAULT_MOUNT"]
+__all__ = ["FORMAT", "KeypointEstimator", "build_checkpoint", "calibrate", "choose_gates", "range_covariance",
+           "weights_sha256", "DEFAULT_MOUNT"]
 
 FORMAT = "usv_docking.ndpe_keypoints/1"
 #: The bow mount of sim_boat.yaml / frames.yaml: 0.45 m ahead of base_link, 0.25 m up, level.
 DEFAULT_MOUNT = CameraMount(0.45, 0.0, 0.25)
 _PNP_DEFAULTS = {"score_threshold": 0.3, "min_keypoints": MIN_KEYPOINTS, "max_rms_px": 4.0,
-                 "min_pixel_sigma": 0.7, "cov_scale": 1.0, "min_inlier_fraction": 0.0}
+                 "min_pixel_sigma": 0.7, "cov_scale": 1.0, "min_inlier_fraction": 0.0,
+                 "max_range_m": 100.0, "range_sigma_10m": 0.0, "range_yaw_10m_deg": 0.0}
+#: Bounds of every pnp setting; the ones after ``cov_scale`` are optional (their default: no such gate / term).
+_PNP_BOUNDS = {"score_threshold": (0.0, 1.0), "min_keypoints": (4, 256), "max_rms_px": (0.1, 100.0),
+               "min_pixel_sigma": (0.01, 100.0), "cov_scale": (1e-4, 1e4), "min_inlier_fraction": (0.0, 1.0),
+               "max_range_m": (0.5, 1000.0), "range_sigma_10m": (0.0, 100.0), "range_yaw_10m_deg": (0.0, 180.0)}
+_PNP_OPTIONAL = ("min_inlier_fraction", "max_range_m", "range_sigma_10m", "range_yaw_10m_deg")
 #: A first pass whose detections span less than this [px, full frame] takes a second look at a
 #: full-resolution crop of ZOOM_CROP (rows, columns) around them (:meth:`KeypointEstimator.zoomed`).
 ZOOM_MAX_SPAN = 130.0
@@ -152,11 +162,9 @@ def validate(ckpt: Any, path: str) -> Dict[str, Any]:
     unknown = set(ckpt["pnp"]) - set(_PNP_DEFAULTS)
     if unknown:
         raise NdpeError("keypoint checkpoint %s: unknown pnp setting(s) %s" % (path, ", ".join(sorted(map(str, unknown)))))
-    for k, (lo, hi) in {"score_threshold": (0.0, 1.0), "min_keypoints": (4, 256), "max_rms_px": (0.1, 100.0),
-                        "min_pixel_sigma": (0.01, 100.0), "cov_scale": (1e-4, 1e4),
-                        "min_inlier_fraction": (0.0, 1.0)}.items():
-        if k == "min_inlier_fraction" and isinstance(ckpt["pnp"], Mapping) and k not in ckpt["pnp"]:
-            continue  # optional: 0 (no such gate)
+    for k, (lo, hi) in _PNP_BOUNDS.items():
+        if k in _PNP_OPTIONAL and k not in ckpt["pnp"]:
+            continue  # optional: its default (no such gate or term)
         _num(ckpt["pnp"], k, lo, hi, path, "pnp")
     if not isinstance(ckpt["model_state"], Mapping) or not all(
             isinstance(v, torch.Tensor) for v in ckpt["model_state"].values()):
@@ -204,7 +212,7 @@ class KeypointEstimator:
         self.base_T_optical = Transform3D(np.asarray(ckpt["mount"]["R"], float), np.asarray(ckpt["mount"]["t"], float))
         self.scale = float(ckpt["input"]["scale"])
         self.mean, self.std = float(ckpt["input"]["mean"]), float(ckpt["input"]["std"])
-        self.pnp = {k: float(v) for k, v in ckpt["pnp"].items()}
+        self.pnp = dict(_PNP_DEFAULTS, **{k: float(v) for k, v in ckpt["pnp"].items()})
         self.model_id = str(ckpt["model_id"])
         self.precision = "fp32"
         self.head_precision = "fp32"
@@ -222,12 +230,12 @@ class KeypointEstimator:
         self._h = int(round(self.camera.height * self.scale))
         self._w = int(round(self.camera.width * self.scale))
         self.zoom = True
-        self._fwd_zoom = None
         #: The last :meth:`predict`'s detections, (pixels (K, 2) in the full frame, scores (K,)), also when
         #: it gave no estimate; None before the first frame. Read-only, for the overlay (ndpe_node).
         self.last_detections = None
         self.jit = bool(jit)
         self._fwd = self._trace((self._h, self._w))
+        self._fwd_zoom = self._trace(ZOOM_CROP)  # traced now: the first far dock must not wait for it
 
     def _trace(self, hw):
         """The network traced and frozen for input size ``hw`` (the eager one if that fails or jit is off)."""
@@ -337,8 +345,6 @@ class KeypointEstimator:
         c = (lo + hi) / 2.0
         x0 = int(np.clip(round(c[0] - cw / 2), 0, W - cw))
         y0 = int(np.clip(round(c[1] - ch / 2), 0, H - ch))
-        if self._fwd_zoom is None:
-            self._fwd_zoom = self._trace((ch, cw))
         pz, sz = self._net(image[y0:y0 + ch, x0:x0 + cw], self._fwd_zoom)
         if (sz >= self.pnp["score_threshold"]).sum() < det.sum():
             return px, score
@@ -372,8 +378,9 @@ class KeypointEstimator:
         """The PnP fit of detections under the checkpoint's gates (or ``pnp``): a PnpResult, or None.
 
         Gates: at least ``min_keypoints`` detections above ``score_threshold``, a fit with at least
-        ``min_keypoints`` inliers that are at least ``min_inlier_fraction`` of the detections, and
-        an RMS residual over the inliers of at most ``max_rms_px``.
+        ``min_keypoints`` inliers that are at least ``min_inlier_fraction`` of the detections, an
+        RMS residual over the inliers of at most ``max_rms_px``, and a dock no further than
+        ``max_range_m``. The covariance is the fit's plus :func:`range_covariance`.
         """
         p = self.pnp if pnp is None else pnp
         w = np.where(score >= p["score_threshold"], score, 0.0)
@@ -388,7 +395,25 @@ class KeypointEstimator:
         if res.rms_px > p["max_rms_px"] or n_in < int(p["min_keypoints"]) \
                 or n_in < p.get("min_inlier_fraction", 0.0) * n_det:
             return None
-        return res
+        d = math.hypot(float(res.pose[0]), float(res.pose[1]))
+        if d > p.get("max_range_m", _PNP_DEFAULTS["max_range_m"]):
+            return None
+        extra = range_covariance(d, p.get("range_sigma_10m", 0.0), p.get("range_yaw_10m_deg", 0.0))
+        return res._replace(cov=res.cov + extra)
+
+
+def range_covariance(distance: float, sigma_10m: float, yaw_10m_deg: float) -> np.ndarray:
+    """The (3, 3) covariance that grows with the dock's distance d, added to the fit's own.
+
+    The fit's covariance comes from its residuals: it sees the keypoints' scatter about the
+    fitted pose, not an error they share. A far dock is a few tens of pixels wide, so a small
+    error common to all its keypoints (blur, a keypoint hidden behind a slab and guessed) moves
+    the range by a fraction that grows with d, on a distance that grows with d. This term
+    models it as (sigma_10m (d / 10 m)^3)^2 on x and y and (yaw_10m_deg (d / 10 m)^3)^2 on yaw;
+    both are tuned on development frames (:func:`calibrate`).
+    """
+    f = (max(float(distance), 0.0) / 10.0) ** 3
+    return np.diag([(sigma_10m * f) ** 2, (sigma_10m * f) ** 2, (math.radians(yaw_10m_deg) * f) ** 2])
 
 
 def _frame_camera(lens_row: np.ndarray) -> FisheyeCamera:
@@ -417,9 +442,16 @@ def run_on_frames(est: KeypointEstimator, frames: Mapping[str, np.ndarray], limi
     return out
 
 
-#: The gates ``calibrate`` chooses among on the development frames.
+#: The gates and range terms ``calibrate`` chooses among on the development frames.
 TUNE_GRID = {"score_threshold": (0.3, 0.4, 0.5), "max_rms_px": (1.0, 1.5, 2.0, 3.0, 4.0),
-             "min_inlier_fraction": (0.0, 0.6, 0.8), "min_keypoints": (5, 6, 8)}
+             "min_inlier_fraction": (0.0, 0.6), "min_keypoints": (5, 6, 8), "max_range_m": (8.0, 10.0, 100.0),
+             "range_sigma_10m": (0.0, 0.5, 1.0, 1.5, 2.0), "range_yaw_10m_deg": (0.0, 5.0, 20.0)}
+#: The fraction of per-axis errors within 2 sigma that the covariance scale is set to on dev frames.
+COVERAGE_TARGET = 0.95
+#: A confident answer: the larger position sigma under this [m] (the confident-wrong count's bar).
+CONFIDENT_SIGMA_M = 0.5
+#: ... which is wrong when the dock is absent or the position is off by more than this [m].
+WRONG_M = 1.0
 
 
 def _detections(est: KeypointEstimator, frames: Mapping[str, np.ndarray], i: int):
@@ -436,76 +468,121 @@ def _detections(est: KeypointEstimator, frames: Mapping[str, np.ndarray], i: int
     return est.keypoints(img)
 
 
-def calibrate(ckpt: Dict[str, Any], dev: Mapping[str, np.ndarray], limit: int = 2000,
-              progress: bool = False, table: Optional[list] = None) -> Dict[str, Any]:
-    """Tune the gates and the covariance scale on development frames (never the held-out ones).
+def _fit_table(est: KeypointEstimator, dev: Mapping[str, np.ndarray], dets: list, thr: float) -> Dict[str, np.ndarray]:
+    """PnP (scale 1, no range term) of every frame's detections above ``thr``: arrays over the frames fitted."""
+    rows = []
+    for i, d in enumerate(dets):
+        if d is None:
+            continue
+        est.camera = _frame_camera(dev["lens"][i])
+        px, score = d
+        w = np.where(score >= thr, score, 0.0)
+        n_det = int((w > 0).sum())
+        if n_det < MIN_KEYPOINTS:
+            continue
+        r = solve_dock_pose(est.camera, est.base_T_optical, est.points, px, w,
+                            min_pixel_sigma=est.pnp["min_pixel_sigma"], cov_scale=1.0)
+        if r is not None:
+            rows.append((i, n_det, int(r.inliers.sum()), r.rms_px, r.pose, r.cov))
+    est.camera = est.trained_camera
+    if not rows:
+        return {"index": np.zeros(0, int)}
+    return {"index": np.array([r[0] for r in rows]), "n_det": np.array([r[1] for r in rows]),
+            "n_in": np.array([r[2] for r in rows]), "rms": np.array([r[3] for r in rows]),
+            "pose": np.array([r[4] for r in rows]), "cov": np.array([r[5] for r in rows])}
 
-    For every combination in :data:`TUNE_GRID` the development frames are fitted; a combination
-    is admissible when none of its estimates is confidently wrong (position sigma < 0.5 m with an
-    error over 1 m, or any estimate on a frame without the dock) after its own covariance scale
-    (the median of e_i^2 / C_ii over the axes set to chi2(1)'s, 0.455). Of those, the one that
-    answers the most frames with the dock in view wins (ties: the lower position RMSE).
-    ``table``: a list that receives every combination's (threshold, rms, fraction, min keypoints,
-    answered, confidently wrong, position RMSE, scale).
+
+def choose_gates(tables: Mapping[float, Mapping[str, np.ndarray]], truth: np.ndarray, visible: np.ndarray,
+                 grid: Mapping[str, tuple] = None, table: Optional[list] = None):
+    """The gates and covariance model that answer the most dock frames with none confidently wrong.
+
+    ``tables``: per score threshold, :func:`_fit_table`'s arrays; ``truth`` (N, 3) poses, ``visible`` (N,)
+    whether the dock is in view. For each combination of ``grid`` (default :data:`TUNE_GRID`) the
+    covariance is ``cov_scale * fit + range_covariance``, with ``cov_scale`` set so that
+    :data:`COVERAGE_TARGET` of the per-axis errors lie within 2 sigma. A combination is admissible
+    when none of its answers is confidently wrong (larger position sigma under
+    :data:`CONFIDENT_SIGMA_M` with the dock absent or an error over :data:`WRONG_M`); of those the
+    one answering the most dock frames wins (ties: the lower position RMSE). Returns
+    (pnp settings, dev figures) or None when nothing is admissible; ``table`` receives every row.
+    """
+    g = dict(TUNE_GRID if grid is None else grid)
+    best = None
+    for thr in g["score_threshold"]:
+        t = tables.get(thr)
+        if t is None or len(t["index"]) == 0:
+            continue
+        idx = t["index"]
+        vis = np.asarray(visible, bool)[idx]
+        tru = np.asarray(truth, float)[idx]
+        err = np.stack([t["pose"][:, 0] - tru[:, 0], t["pose"][:, 1] - tru[:, 1],
+                        np.arctan2(np.sin(t["pose"][:, 2] - tru[:, 2]), np.cos(t["pose"][:, 2] - tru[:, 2]))], 1)
+        dist = np.hypot(t["pose"][:, 0], t["pose"][:, 1])
+        cdiag = np.stack([t["cov"][:, 0, 0], t["cov"][:, 1, 1], t["cov"][:, 2, 2]], 1)
+        f3 = (dist / 10.0) ** 3
+        for rms in g["max_rms_px"]:
+            for frac in g["min_inlier_fraction"]:
+                for kmin in g["min_keypoints"]:
+                    for rmax in g["max_range_m"]:
+                        acc = (t["rms"] <= rms) & (t["n_in"] >= kmin) & (t["n_in"] >= frac * t["n_det"]) & (dist <= rmax)
+                        on = acc & vis
+                        if on.sum() < 10:
+                            continue
+                        for a10 in g["range_sigma_10m"]:
+                            for y10 in g["range_yaw_10m_deg"]:
+                                extra = np.stack([(a10 * f3) ** 2, (a10 * f3) ** 2, (math.radians(y10) * f3) ** 2], 1)
+                                e, c, x = np.abs(err[on]), cdiag[on], extra[on]
+                                lo, hi = 1e-3, 1e3
+                                for _ in range(40):  # the coverage grows with the scale: bisect in log
+                                    mid = math.sqrt(lo * hi)
+                                    if np.mean(e <= 2.0 * np.sqrt(mid * c + x)) < COVERAGE_TARGET:
+                                        lo = mid
+                                    else:
+                                        hi = mid
+                                scale = hi
+                                a = scale * t["cov"][acc, 0, 0] + extra[acc, 0]
+                                b = scale * t["cov"][acc, 0, 1]
+                                d = scale * t["cov"][acc, 1, 1] + extra[acc, 1]
+                                sig = np.sqrt(np.maximum((a + d) / 2 + np.sqrt(((a - d) / 2) ** 2 + b ** 2), 0.0))
+                                bad = ~vis[acc] | (np.hypot(err[acc, 0], err[acc, 1]) > WRONG_M)
+                                wrong = int(np.sum((sig < CONFIDENT_SIGMA_M) & bad))
+                                answered = int(on.sum())
+                                rmse = float(np.sqrt(np.mean(err[on, 0] ** 2 + err[on, 1] ** 2)))
+                                cov2 = float(np.mean(e <= 2.0 * np.sqrt(scale * c + x)))
+                                cov1 = float(np.mean(e <= np.sqrt(scale * c + x)))
+                                if table is not None:
+                                    table.append((thr, rms, frac, kmin, rmax, a10, y10, answered, wrong, rmse, scale))
+                                key = (wrong == 0, answered, -rmse)
+                                if best is None or key > best[0]:
+                                    best = (key, {"score_threshold": thr, "max_rms_px": rms,
+                                                  "min_inlier_fraction": frac, "min_keypoints": kmin,
+                                                  "max_range_m": rmax, "range_sigma_10m": a10,
+                                                  "range_yaw_10m_deg": y10, "cov_scale": scale},
+                                            {"dev_answered": answered, "dev_confident_wrong": wrong,
+                                             "dev_pos_rmse_m": rmse, "dev_coverage_1sigma": cov1,
+                                             "dev_coverage_2sigma": cov2})
+    return None if best is None else (best[1], best[2])
+
+
+def calibrate(ckpt: Dict[str, Any], dev: Mapping[str, np.ndarray], limit: Optional[int] = None,
+              progress: bool = False, table: Optional[list] = None) -> Dict[str, Any]:
+    """Tune the gates and the covariance model on development frames (never the held-out ones).
+
+    The network runs once per frame (the node's path, zoom included); PnP once per score
+    threshold; then :func:`choose_gates` picks among :data:`TUNE_GRID`. Returns the checkpoint
+    with its ``pnp`` settings and ``metrics`` (dev figures) replaced.
     """
     from tqdm import tqdm  # heavy optional import, only for the progress bar
 
     est = KeypointEstimator(ckpt, jit=True)
-    n = min(limit, len(dev["image"]))
+    n = len(dev["image"]) if limit is None else min(limit, len(dev["image"]))
     visible = np.asarray(dev["visible"][:n]).any(axis=1)
     dets = [_detections(est, dev, i) for i in tqdm(range(n), disable=not progress, mininterval=5.0, desc="dev")]
-    best = None
-    for thr in TUNE_GRID["score_threshold"]:
-        fits = []
-        for i in range(n):
-            if dets[i] is None:
-                fits.append(None)
-                continue
-            est.camera = _frame_camera(dev["lens"][i])
-            px, score = dets[i]
-            w = np.where(score >= thr, score, 0.0)
-            n_det = int((w > 0).sum())
-            r = None
-            if n_det >= 5:
-                r = solve_dock_pose(est.camera, est.base_T_optical, est.points, px, w,
-                                    min_pixel_sigma=est.pnp["min_pixel_sigma"], cov_scale=1.0)
-            fits.append(None if r is None else (r, n_det))
-        for rms in TUNE_GRID["max_rms_px"]:
-            for frac in TUNE_GRID["min_inlier_fraction"]:
-                for kmin in TUNE_GRID["min_keypoints"]:
-                    acc = [i for i, f in enumerate(fits) if f is not None and f[0].rms_px <= rms
-                           and f[0].inliers.sum() >= kmin and f[0].inliers.sum() >= frac * f[1]]
-                    ratios, err_pos, sig = [], [], []
-                    for i in acc:
-                        r = fits[i][0]
-                        t = dev["pose"][i]
-                        e = np.array([r.pose[0] - t[0], r.pose[1] - t[1],
-                                      math.atan2(math.sin(r.pose[2] - t[2]), math.cos(r.pose[2] - t[2]))])
-                        if visible[i]:
-                            ratios.extend(e ** 2 / np.maximum(np.diag(r.cov), 1e-12))
-                            err_pos.append(math.hypot(e[0], e[1]))
-                        sig.append(math.sqrt(max(np.linalg.eigvalsh(r.cov[:2, :2])[-1], 0.0)))
-                    if not ratios:
-                        continue
-                    scale = float(np.clip(np.median(ratios) / 0.4549, 1e-3, 1e3))
-                    wrong = sum(1 for i, sg in zip(acc, sig) if sg * math.sqrt(scale) < 0.5
-                                and (not visible[i] or math.hypot(fits[i][0].pose[0] - dev["pose"][i][0],
-                                                                  fits[i][0].pose[1] - dev["pose"][i][1]) > 1.0))
-                    answered = sum(1 for i in acc if visible[i])
-                    rmse = math.sqrt(float(np.mean(np.square(err_pos))))
-                    key = (wrong == 0, answered, -rmse)
-                    if table is not None:
-                        table.append((thr, rms, frac, kmin, answered, wrong, rmse, scale))
-                    if best is None or key > best[0]:
-                        best = (key, {"score_threshold": thr, "max_rms_px": rms, "min_inlier_fraction": frac,
-                                      "min_keypoints": kmin, "cov_scale": scale},
-                                {"dev_answered": answered, "dev_dock_frames": int(visible.sum()),
-                                 "dev_confident_wrong": wrong, "dev_pos_rmse_m": rmse})
-    est.camera = est.trained_camera
+    tables = {thr: _fit_table(est, dev, dets, thr) for thr in TUNE_GRID["score_threshold"]}
+    chosen = choose_gates(tables, np.asarray(dev["pose"][:n], float), visible, table=table)
     ck = dict(ckpt)
     ck["pnp"] = dict(ckpt["pnp"])
-    ck["metrics"] = dict(ckpt.get("metrics") or {}, dev_frames=int(n))
-    if best is not None:
-        ck["pnp"].update(best[1])
-        ck["metrics"].update(best[2])
+    ck["metrics"] = dict(ckpt.get("metrics") or {}, dev_frames=int(n), dev_dock_frames=int(visible.sum()))
+    if chosen is not None:
+        ck["pnp"].update(chosen[0])
+        ck["metrics"].update(chosen[1])
     return ck
