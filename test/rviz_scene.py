@@ -8,7 +8,7 @@ it; the fisheye frames are rendered by the simulator's renderer at the boat's
 pose (for a real ndpe_node's overlay). Estimates on ``/estimator/estimate``:
 the true dock plus noise, every seventh one a metre off (the filter rejects it).
 Ground truth on ``/sim/ground_truth/*`` as sim_node publishes it. Runs until
-killed. Wall clock; no /clock.
+killed. Wall clock; no /clock. ``~image_rate`` [Hz, 5]: how often a frame is rendered and sent.
 """
 
 from __future__ import annotations
@@ -68,6 +68,7 @@ def main():
     est_pub = rospy.Publisher("/estimator/estimate", DockPoseEstimate, queue_size=10)
     odom_pub = rospy.Publisher("/sim/ground_truth/odom", Odometry, queue_size=1)
     dock_pub = rospy.Publisher("/sim/ground_truth/dock", PoseStamped, queue_size=1, latch=True)
+    every = max(1, int(round(30.0 / rospy.get_param("~image_rate", 5.0))))
     t0 = rospy.get_time()
     rate = rospy.Rate(30)
     k = 0
@@ -91,7 +92,7 @@ def main():
             o.pose.pose = pose_msg(boat, "sim_world", now).pose
             odom_pub.publish(o)
             dock_pub.publish(pose_msg(dock, "sim_world", now))
-        if k % 6 == 0 and image_pub.get_num_connections() > 0:
+        if k % every == 0 and image_pub.get_num_connections() > 0:
             img = renderer.render(boat, t=rospy.get_time() - t0)
             m = Image()
             m.header.stamp, m.header.frame_id = now, "camera_fisheye1_optical_frame"

@@ -120,14 +120,18 @@ def test_estimates_coloured_by_the_filters_verdict_with_the_reason_as_text():
     ok = estimate_view(estimate(3.0, 0.0), FilterUpdate(True, "accepted", "", 0.5))
     bad = estimate_view(estimate(4.0, 1.0), FilterUpdate(False, "chi2", "chi2 25.3 > 11.34", 25.3))
     ns = by_ns(build_markers(scene(estimates=[ok, bad])))
-    arrows = [m for m in ns["estimates"] if m.type == Marker.ARROW]
-    assert len(arrows) == 2
-    assert colour(arrows[0]) == pytest.approx(COLOURS["accepted"][:3])
-    assert colour(arrows[1]) == pytest.approx(COLOURS["rejected"][:3])
+    lists = {colour(m): m for m in ns["estimates"]}
+    assert all(m.type == Marker.LINE_LIST and len(m.points) % 2 == 0 for m in lists.values())
+    acc = [m for c, m in lists.items() if c == pytest.approx(COLOURS["accepted"][:3])]
+    rej = [m for c, m in lists.items() if c == pytest.approx(COLOURS["rejected"][:3])]
+    assert len(acc) == 1 and len(rej) == 1
+    # The arrow starts where the estimate put the dock; the ellipse goes round it.
+    assert (acc[0].points[0].x, acc[0].points[0].y) == pytest.approx((3.0, 0.0))
+    assert (rej[0].points[0].x, rej[0].points[0].y) == pytest.approx((4.0, 1.0))
+    assert all(p.z > DOCK.freeboard for p in acc[0].points)  # above the blocks' tops
     (reason,) = ns["rejections"]
     assert reason.type == Marker.TEXT_VIEW_FACING and reason.text == "chi2"
     assert math.hypot(reason.pose.position.x - 4.0, reason.pose.position.y - 1.0) < 1.0  # beside its arrow
-    assert marker_pose(arrows[1])[:2] == pytest.approx((4.0, 1.0))
     ids = [(m.ns, m.id) for m in build_markers(scene(estimates=[ok, bad])).markers[1:]]
     assert len(ids) == len(set(ids))  # rviz replaces markers of one (ns, id): each must be its own
 
@@ -136,18 +140,20 @@ def test_two_sigma_ellipse_follows_the_covariance_rotated_into_the_world():
     # sigma 0.3 m along base_link x, 0.1 m across; the boat faces +y of W (yaw 90 deg).
     v = estimate_view(estimate(0.0, 0.0, boat_yaw=math.pi / 2), FilterUpdate(True, "accepted", "", 0.1))
     ns = by_ns(build_markers(scene(estimates=[v])))
-    (el,) = [m for m in ns["estimates"] if m.type == Marker.LINE_STRIP]
-    pts = np.array([(p.x, p.y) for p in el.points])
+    (lines,) = ns["estimates"]
+    pts = np.array([(p.x, p.y) for p in lines.points])[6:]  # after the arrow's three segments
+    assert len(pts) == 32
     assert np.abs(pts[:, 1]).max() == pytest.approx(0.6, abs=0.01)  # 2 sigma along W's y
     assert np.abs(pts[:, 0]).max() == pytest.approx(0.2, abs=0.01)
-    assert np.allclose(pts[0], pts[-1])  # closed
+    assert np.allclose(pts[0], pts[-1])  # closed: the last segment ends where the first began
 
 
 def test_unknown_covariance_draws_no_ellipse():
     v = estimate_view(estimate(0.0, 0.0, cov_diag=(0.0, 0.0, 0.0)), FilterUpdate(True, "accepted", "", 0.1))
     assert v.covariance is None
     ns = by_ns(build_markers(scene(estimates=[v])))
-    assert [m.type for m in ns["estimates"]] == [Marker.ARROW]
+    (lines,) = ns["estimates"]
+    assert len(lines.points) == 6  # the arrow alone
 
 
 def test_ellipse_points_of_a_circle():

@@ -66,7 +66,7 @@ from usv_docking.pbvs.dock_filter import DockFilter, estimate_from_msg
 from usv_docking.pbvs.supervisor import PHASE_NAMES, DockingSupervisor, load_pbvs_config, sync_filter
 from usv_docking.viz.markers import MarkerScene, build_markers, estimate_view, status_text
 
-#: Estimates drawn on ``~markers``: those received in the last this many seconds [s] (at most 40).
+#: Estimates drawn on ``~markers``: those received in the last this many seconds [s] (at most 30).
 MARKER_ESTIMATE_AGE = 3.0
 
 
@@ -107,10 +107,11 @@ class PbvsNode:
         self.dock_pub = rospy.Publisher("~dock", PoseStamped, queue_size=10)
         self.marker_pub = rospy.Publisher("~markers", MarkerArray, queue_size=1)
         self.dock_model = load_dock_model()
-        self.recent = collections.deque(maxlen=40)  # (receipt time, DockEstimate, FilterUpdate)
+        self.recent = collections.deque(maxlen=30)  # (receipt time, EstimateView): drawn once, on arrival
         self.truth_subs = None  # the simulator's ground truth, subscribed while ~markers is
         self.truth = {}
         self.draw = guarded("pbvs", self.markers)  # a drawing bug never fails the cycle (no safe state)
+        self.keep = guarded("pbvs", self.keep_estimate)  # ... nor the estimate's filter update
         self.last_phase = None
         self.state_resets = 0  # the filter's, as last logged
         rospy.Subscriber("estimate", DockPoseEstimate, guarded("pbvs", self.on_estimate), queue_size=10)
@@ -128,7 +129,8 @@ class PbvsNode:
         with self.lock:
             t = rospy.get_time()
             r = self.filter.update(t, est)
-            self.recent.append((t, est, r))
+        if self.marker_pub.get_num_connections() > 0:  # drawn once, on arrival; nothing kept for nobody
+            self.keep(t, est, r)
         # A "reset" (the filter's state went non-finite) is logged by the cycle, from the counter.
         if not r.accepted and r.outcome not in ("pending", "ignored", "reset"):
             rospy.logwarn_throttle(2.0, "pbvs: estimate rejected (%s): %s" % (r.outcome, r.detail))
@@ -214,7 +216,7 @@ class PbvsNode:
                 rospy.Subscriber("sim/ground_truth/dock", PoseStamped, guarded("pbvs", self.on_truth_dock),
                                  queue_size=1)]
         with self.lock:
-            recent = [(e, r) for tr, e, r in self.recent if t - tr <= MARKER_ESTIMATE_AGE]
+            recent = [v for tr, v in self.recent if t - tr <= MARKER_ESTIMATE_AGE]
         truth = None
         boat_true, dock_true = self.truth.get("boat"), self.truth.get("dock")
         if world_T_base is not None and boat_true is not None and dock_true is not None:
@@ -226,10 +228,15 @@ class PbvsNode:
             frame=self.world_frame, stamp=now, dock=self.dock_model, hull=self.cfg.geometry.hull,
             belief=belief, truth=truth, boat=world_T_base,
             predock=belief.compose(Pose2D(self.supervisor.predock_x, 0.0, 0.0)) if belief is not None else None,
-            goal=out.goal, estimates=[estimate_view(e, r) for e, r in recent],
+            goal=out.goal, estimates=recent,
             status=status_text(PHASE_NAMES[out.phase], out.distance_error, out.heading_error, fs.accepted,
                                fs.rejected, self.supervisor.rule_counts, out.reason))
         self.marker_pub.publish(build_markers(scene))
+
+    def keep_estimate(self, t, est, r):
+        view = estimate_view(est, r)
+        with self.lock:
+            self.recent.append((t, view))
 
     def on_truth_odom(self, msg):
         self.truth["boat"] = pose2d_from_pose_msg(msg.pose.pose)

@@ -14,8 +14,9 @@ Namespaces (each can be switched off in rviz's MarkerArray display):
 ``dock_truth``            the blocks' outlines and the area at the simulator's truth (magenta)
 ``hull``                  the hull footprint (blue box) and its bow arrow at the boat's pose
 ``predock``, ``goal``     the pre-dock point P (cyan disc), the goal handed to the controller (red arrow)
-``estimates``             the recent estimates: arrows with 2-sigma ellipses, green accepted,
-                          red rejected, grey buffered or ignored
+``estimates``             the recent estimates: arrows (drawn as lines) with 2-sigma ellipses,
+                          green accepted, red rejected, grey buffered or ignored; one LINE_LIST
+                          per colour, so that 40 estimates cost a few markers, not 80
 ``rejections``            the filter's reason (``jump``, ``chi2``, ...) beside the newest rejected ones
 ``status``                text above the boat: phase, distance and heading error, counters
 ========================  ==========================================================
@@ -78,6 +79,8 @@ class EstimateView(NamedTuple):
     covariance: Optional[np.ndarray]  #: (2, 2) position covariance in W [m^2]; None: unknown
     outcome: str  #: the filter's outcome (``accepted``, ``chi2``, ...)
     detail: str
+    #: the 2-sigma outline (n + 1, 2) in W, computed once (:func:`estimate_view`); None: from ``covariance``
+    ellipse: Optional[np.ndarray] = None
 
     @property
     def accepted(self) -> bool:
@@ -107,10 +110,11 @@ def estimate_view(est: DockEstimate, update: FilterUpdate) -> EstimateView:
     if np.all(np.isfinite(cov)) and np.any(cov != 0.0):
         boat_yaw = float(est.world.yaw) - float(est.relative.yaw)
         world_cov = world_covariance(cov, boat_yaw)[:2, :2]
-    return EstimateView(est.world, world_cov, update.outcome, update.detail)
+    ring = ellipse_points((est.world.x, est.world.y), world_cov) if world_cov is not None else None
+    return EstimateView(est.world, world_cov, update.outcome, update.detail, ring)
 
 
-def ellipse_points(centre: Tuple[float, float], cov: np.ndarray, sigmas: float = 2.0, n: int = 32) -> np.ndarray:
+def ellipse_points(centre: Tuple[float, float], cov: np.ndarray, sigmas: float = 2.0, n: int = 16) -> np.ndarray:
     """(n + 1, 2) closed outline of the ``sigmas``-sigma ellipse of a 2x2 covariance around ``centre``."""
     vals, vecs = np.linalg.eigh(0.5 * (np.asarray(cov, dtype=float) + np.asarray(cov, dtype=float).T))
     radii = sigmas * np.sqrt(np.clip(vals, 0.0, None))
@@ -149,6 +153,29 @@ def _marker(scene: MarkerScene, ns: str, mid: int, kind: int, pose: Pose2D, z: f
     o = m.pose.orientation
     o.x, o.y, o.z, o.w = quaternion_from_yaw(float(pose.yaw))
     return m
+
+
+def _points(xyz: np.ndarray) -> List[Point]:
+    """geometry_msgs/Point list from an (N, 3) array, without genpy's keyword-argument constructor (the
+    markers' main cost at 10 Hz: a thousand points a cycle)."""
+    out = []
+    new = Point.__new__
+    for x, y, z in np.asarray(xyz, dtype=float).tolist():
+        p = new(Point)
+        p.x, p.y, p.z = x, y, z
+        out.append(p)
+    return out
+
+
+def _arrow_segments(pose: Pose2D, length: float, z: float) -> np.ndarray:
+    """(6, 3): an arrow along the pose's x as three segments (shaft and two head strokes)."""
+    c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+    tip = (pose.x + c * length, pose.y + s * length)
+    h = 0.3 * length
+    left = (tip[0] - h * math.cos(pose.yaw - 0.45), tip[1] - h * math.sin(pose.yaw - 0.45))
+    right = (tip[0] - h * math.cos(pose.yaw + 0.45), tip[1] - h * math.sin(pose.yaw + 0.45))
+    xy = [(pose.x, pose.y), tip, tip, left, tip, right]
+    return np.array([(x, y, z) for x, y in xy])
 
 
 def _rect_outline(x0: float, x1: float, y0: float, y1: float, z: float) -> List[Point]:
@@ -210,12 +237,16 @@ def _estimates(scene: MarkerScene) -> List[Marker]:
     z = scene.dock.freeboard + 0.1  # above the blocks' tops: an estimate inside a wall stays visible
     rejected = [k for k, e in enumerate(scene.estimates)
                 if not e.accepted and e.outcome not in _NEUTRAL_OUTCOMES][-_REASONS_SHOWN:]
+    segments: Dict[str, List[np.ndarray]] = {"accepted": [], "rejected": [], "other": []}
     for k, e in enumerate(scene.estimates):
         colour = "accepted" if e.accepted else ("other" if e.outcome in _NEUTRAL_OUTCOMES else "rejected")
-        a = _marker(scene, "estimates", 2 * k, Marker.ARROW, e.world, z)
-        a.scale.x, a.scale.y, a.scale.z = 0.5, 0.05, 0.09
-        a.color = _colour(colour)
-        out.append(a)
+        segments[colour].append(_arrow_segments(e.world, 0.5, z))
+        ring = e.ellipse
+        if ring is None and e.covariance is not None and np.all(np.isfinite(e.covariance)):
+            ring = ellipse_points((e.world.x, e.world.y), e.covariance)
+        if ring is not None:
+            pairs = np.repeat(ring, 2, axis=0)[1:-1]  # the closed outline as segments
+            segments[colour].append(np.column_stack([pairs, np.full(len(pairs), z)]))
         if k in rejected:
             # rviz shows no hover text for arrows (and warns about a text field on them): write it out.
             t = _marker(scene, "rejections", k, Marker.TEXT_VIEW_FACING, e.world.compose(Pose2D(0.6, 0.0, 0.0)),
@@ -224,13 +255,13 @@ def _estimates(scene: MarkerScene) -> List[Marker]:
             t.color = _colour("rejected", 1.0)
             t.text = e.outcome
             out.append(t)
-        if e.covariance is not None and np.all(np.isfinite(e.covariance)):
-            el = _marker(scene, "estimates", 2 * k + 1, Marker.LINE_STRIP, Pose2D.identity())
-            el.scale.x = 0.5 * _LINE
-            el.points = [Point(float(x), float(y), z) for x, y in ellipse_points((e.world.x, e.world.y),
-                                                                                     e.covariance)]
-            el.color = _colour(colour, 0.7)
-            out.append(el)
+    for k, (colour, segs) in enumerate(segments.items()):
+        if segs:
+            m = _marker(scene, "estimates", k, Marker.LINE_LIST, Pose2D.identity())
+            m.scale.x = _LINE
+            m.points = _points(np.concatenate(segs))
+            m.color = _colour(colour)
+            out.append(m)
     return out
 
 

@@ -84,8 +84,10 @@ def project_edges(camera: FisheyeCamera, base_T_optical: Transform3D, base_T_doc
 def _polylines(img: np.ndarray, runs: Sequence[np.ndarray], scale: float, colour: Tuple[int, int, int],
                thickness: int) -> None:
     if runs:
-        pts = [np.round((r + 0.5) * scale - 0.5).astype(np.int32) for r in runs]
-        cv2.polylines(img, pts, False, colour, thickness, cv2.LINE_AA)
+        # One rounding for all runs, and no anti-aliasing: thick AA polylines were most of the overlay's cost.
+        flat = np.round((np.concatenate(runs) + 0.5) * scale - 0.5).astype(np.int32)
+        pts = np.split(flat, np.cumsum([len(r) for r in runs])[:-1])
+        cv2.polylines(img, pts, False, colour, thickness, cv2.LINE_8)
 
 
 def draw_overlay(image: np.ndarray, camera: FisheyeCamera, base_T_optical: Transform3D, dock: DockModel,
