@@ -123,15 +123,16 @@ bench-ndpe: setup links $(BUILD)/ndpe_heldout.npz
 bench-ndpe-node: setup links
 	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_ndpe_node.py $(BENCH_ARGS)
 
-# The shipped keypoint model from scratch: 240 training and 24 development scenes rendered
-# (~15 min on 2 cores), then 70 minutes of training, resumable (NDPE_TRAIN_ARGS=--resume).
+# The shipped keypoint model from scratch: 240 training and 72 development scenes rendered
+# (~25 min on 2 cores), then 70 minutes of training, resumable (NDPE_TRAIN_ARGS=--resume).
 ndpe-model: setup
 	@mkdir -p $(KP)
 	source tools/env.sh && for i in 0 1 2 3; do test -f $(KP)/train$$i.npz || python scripts/ndpe_keypoint_data train \
 	  $(KP)/train$$i.npz --scenes 60 --first-scene $$((60 * i)); done
-	source tools/env.sh && { test -f $(KP)/dev.npz || python scripts/ndpe_keypoint_data dev $(KP)/dev.npz; }
+	source tools/env.sh && for i in 0 1 2; do test -f $(KP)/dev$$i.npz || python scripts/ndpe_keypoint_data dev \
+	  $(KP)/dev$$i.npz --scenes 24 --first-scene $$((24 * i)); done
 	source tools/env.sh && python scripts/ndpe_train_keypoints $(KP)/train0.npz $(KP)/train1.npz $(KP)/train2.npz \
-	  $(KP)/train3.npz --dev $(KP)/dev.npz --out $(KP)/ndpe_keypoints.pt --minutes 70 $(NDPE_TRAIN_ARGS)
+	  $(KP)/train3.npz --dev $(KP)/dev0.npz $(KP)/dev1.npz $(KP)/dev2.npz --out $(KP)/ndpe_keypoints.pt --minutes 70 $(NDPE_TRAIN_ARGS)
 	@echo "ndpe-model: $(KP)/ndpe_keypoints.pt (loss curve $(KP)/ndpe_keypoints_loss.png)"
 
 # Thruster-board firmware (docs/firmware.md): Debian's arm-none-eabi-gcc, no network step.

@@ -253,7 +253,7 @@ def generate(path: str, seeds: Sequence[int], frames_per_scene: int, scale: floa
 #: so they are scored through exactly what the node runs.
 SETS = {
     "train": ("train", 240, 60, 0.5),
-    "dev": ("dev", 24, 40, 1.0),
+    "dev": ("dev", 72, 40, 1.0),
     "heldout": ("heldout", 56, 50, 1.0),
 }
 
