@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import zipfile
 
 import numpy as np
 import pytest
@@ -290,8 +291,15 @@ def test_file_damage_is_named_not_torch_advice(tmp_path):
     unsafe = _save(tmp_path, {"format": FORMAT, "thing": _NotPlainData()}, "unsafe.pt")
     with pytest.raises(NdpeError, match="pickled metadata is not plain data") as e2:
         Estimator.load(unsafe)
-    for err in (e, e2):
-        assert "file an issue" not in str(err.value) and "weights_only" not in str(err.value)
+    # A sound zip archive that torch.save did not write (members of random bytes).
+    foreign = tmp_path / "foreign.pt"
+    with zipfile.ZipFile(str(foreign), "w") as zf:
+        zf.writestr("archive/data.pkl", np.random.default_rng(3).integers(0, 256, 300, dtype=np.uint8).tobytes())
+    with pytest.raises(NdpeError, match="not a readable torch checkpoint") as e3:
+        Estimator.load(str(foreign))
+    for err in (e, e2, e3):
+        text = str(err.value)
+        assert "file an issue" not in text and "weights_only" not in text and "PyTorch" not in text, text
 
 
 def test_a_model_that_fails_its_warmup_is_an_ndpe_error(saved, monkeypatch):

@@ -289,8 +289,8 @@ def _archive_damage(path: str) -> Optional[str]:
     if magic.startswith(_LEGACY_MAGIC):
         return None
     if magic != _ZIP_MAGIC:
-        return ("it does not start as a zip archive (torch.save's format) does "
-                "(random bytes, a damaged start or another kind of file?)")
+        return ("it does not start as a zip archive does (torch.save's format): "
+                "random bytes, a damaged start or another kind of file?")
     try:
         with zipfile.ZipFile(path) as zf:
             bad = zf.testzip()  # reads every member and checks its CRC-32
@@ -318,8 +318,9 @@ def _reason(e: BaseException) -> str:
     """The line of an exception's message that says what failed, without torch's advice around it.
 
     torch's weights-only refusal opens with paragraphs about ``weights_only`` and a request to file
-    an issue, and miniz's messages end with "This is an internal miniz error...": neither says
-    what is wrong with the file, the part between does.
+    an issue, its archive reader's messages end with "(Could this error message be improved? ...
+    PyTorch.)", and miniz's with "This is an internal miniz error...": none says what is wrong with
+    the file, the part before or between does.
     """
     text = str(e)
     m = re.search(r"WeightsUnpickler error:\s*(.+)", text, re.S)
@@ -328,7 +329,8 @@ def _reason(e: BaseException) -> str:
         return "its pickled metadata is not plain data (%s)" % (cause or "unknown")
     for ln in (ln.strip() for ln in text.splitlines()):
         if ln and "please file an issue" not in ln.lower() and "weights_only" not in ln:
-            return ln.split(" This is an internal miniz error")[0]
+            ln = ln.split(" This is an internal miniz error")[0].split("(Could this error message be improved?")[0]
+            return ln.strip() or type(e).__name__
     return type(e).__name__ if not text.strip() else "unreadable (%s)" % type(e).__name__
 
 
