@@ -22,7 +22,7 @@ PY38 ?= $(firstword $(wildcard $(HOME)/.pyenv/versions/3.8*/bin/python3.8) $(she
 SYS_PATH := /usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 PIP := $(VENV)/bin/pip --disable-pip-version-check -q
 
-.PHONY: all setup links test demo lint clean distclean help bench-sim bench-control bench-logger bench-docking fuzz firmware bench-firmware
+.PHONY: all setup links test demo lint clean distclean help bench-sim bench-control bench-logger bench-docking bench-viz fuzz firmware bench-firmware
 
 all: test
 
@@ -100,6 +100,10 @@ bench-control: setup links
 
 bench-logger: setup links
 	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_logger.py
+
+# What the operator's view costs (rviz markers, camera overlay): bench/results/viz.json.
+bench-viz: setup links
+	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_viz.py $(BENCH_ARGS)
 
 bench-docking: setup links
 	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_docking.py $(BENCH_ARGS)

@@ -122,11 +122,16 @@ def end_to_end(window):
             from visualization_msgs.msg import MarkerArray
 
             rospy.init_node("bench_viz", anonymous=True, disable_signals=True)
-            # The scene only renders while someone takes its frames (ndpe_node does): wait for estimates to flow.
-            from usv_docking.msg import DockPoseEstimate
+            # The scene renders only while someone takes its frames: wait for ndpe_node to, then for its warm-up.
+            import rosgraph
 
-            rospy.wait_for_message("/ndpe/estimate", DockPoseEstimate, timeout=120)
-            time.sleep(3.0)
+            master, t_wait = rosgraph.Master("/bench_viz"), time.monotonic()
+            while not any(topic == "/camera/fisheye1/image_raw" and "/ndpe" in subs
+                          for topic, subs in master.getSystemState()[1]):
+                if time.monotonic() - t_wait > 180:
+                    raise RuntimeError("ndpe_node did not subscribe to the frames in 180 s")
+                time.sleep(1.0)
+            time.sleep(8.0)
 
             def measure(subscribe):
                 counts = {"markers": 0, "overlay": 0}
