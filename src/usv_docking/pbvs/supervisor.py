@@ -81,6 +81,21 @@ blocks. Past the commit line it can no longer turn safely and is committed,
 until a back-out (see ``_stall``): one that ends, or times out, beyond those
 same bounds sends it back to APPROACH instead of in again.
 
+A clock that jumps: the phase timers (time since start, in the phase, misaligned, in the
+docked dwell, backing out, pushing, the stall window) are differences of the times passed
+in. A time more than :data:`CLOCK_BACK_TOLERANCE` before the previous one (simulated time
+restarting, a bag looping, a one-off glitch ahead coming back) or more than
+:data:`CLOCK_FORWARD_JUMP` after it (a ``/clock`` reset forward: pbvs_node calls
+:meth:`~DockingSupervisor.update` every cycle, so a gap that long is not a pause) would make
+them negative, freezing the phase until the clock caught up, or huge, aborting or skipping it.
+Such a jump moves every timer by the jump, so each keeps the time it had counted;
+:attr:`~DockingSupervisor.clock_jumps` counts it and
+:attr:`~DockingSupervisor.last_clock_jump` says what happened (pbvs_node logs it and puts it
+on ``/diagnostics``). A filter hold that began before the jump (or after it, on the old
+time line) counts from the jump. The dock filter forgets its belief when its clock goes back
+(its own rule): a docking that loses its belief that way searches again (a re-search, no
+abort).
+
 Transitions (anything else raises :class:`SupervisorError`, an internal bug):
 IDLE -> SEARCH -> APPROACH -> ALIGN -> FINAL -> DOCKED in order; fall-backs
 ALIGN -> APPROACH (drifted beyond ``realign_radius`` from P, or aligned but
@@ -89,7 +104,8 @@ before the commit line, or at the end of a back-out past it); APPROACH / ALIGN /
 hold, see above); any -> ABORTED
 (:meth:`~DockingSupervisor.abort`, the filter holding longer than
 ``hold_abort_timeout``, ``search_timeout``, ``docking_timeout``, the belief
-lost); ABORTED / DOCKED -> SEARCH on :meth:`~DockingSupervisor.start`.
+lost); ABORTED / DOCKED -> SEARCH on :meth:`~DockingSupervisor.start`; APPROACH / ALIGN /
+FINAL -> SEARCH when the dock filter forgot the belief because its clock went back.
 """
 
 from __future__ import annotations
@@ -101,6 +117,7 @@ from typing import Any, Deque, Dict, List, Mapping, NamedTuple, Optional
 
 from usv_docking.geometry import Pose2D, wrap_angle
 from usv_docking.pbvs.dock_filter import (
+    CLOCK_BACK_TOLERANCE,
     MAX_POSE_COORDINATE,
     MAX_POSE_YAW,
     DockFilter,
@@ -138,6 +155,8 @@ __all__ = [
     "Output",
     "RULES",
     "Transition",
+    "CLOCK_BACK_TOLERANCE",
+    "CLOCK_FORWARD_JUMP",
     "DockingSupervisor",
     "sync_filter",
 ]
@@ -165,6 +184,10 @@ ALLOWED_TRANSITIONS = frozenset(
 )
 
 _ACTIVE = (APPROACH, ALIGN, FINAL)
+
+#: A step between two consecutive times passed in longer than this is a clock jump, not a pause [s]
+#: (pbvs_node calls update at ``node/rate_hz``; the longest timeout, ``docking_timeout``, is 300 s).
+CLOCK_FORWARD_JUMP = 600.0
 
 
 class SupervisorError(RuntimeError):
@@ -434,6 +457,11 @@ class DockingSupervisor:
         self._wedge_moves = 0  # across-moves in this final approach
         #: Boat poses refused as implausible (see :meth:`update`) since construction.
         self.refused_poses = 0
+        #: Clock jumps (module docstring) since construction, and what the last one was ("" before one).
+        self.clock_jumps = 0
+        self.last_clock_jump = ""
+        self._t_clock_jump: Optional[float] = None  # the time passed in when the last jump was seen
+        self._filter_clock_resets: Optional[int] = None  # the filter's clock_resets at the previous update
         #: How often each of :data:`RULES` fired since :meth:`start` (what DockingState reports).
         self.rule_counts: Dict[str, int] = dict.fromkeys(RULES, 0)
 
@@ -453,6 +481,7 @@ class DockingSupervisor:
 
     def start(self, t: float) -> bool:
         """Begin docking (IDLE, DOCKED or ABORTED -> SEARCH). False if already docking."""
+        self._check_clock(t)
         if self.phase not in (IDLE, DOCKED, ABORTED):
             return False
         self.rule_counts = dict.fromkeys(RULES, 0)
@@ -476,6 +505,7 @@ class DockingSupervisor:
 
     def abort(self, t: float, reason: str) -> bool:
         """Stop docking now (any phase -> ABORTED, e.g. the abort service or an estop). False if already so."""
+        self._check_clock(t)
         if self.phase == ABORTED:
             return False
         self._goto(t, ABORTED, "aborted: %s" % (reason,))
@@ -500,6 +530,8 @@ class DockingSupervisor:
         (the controller holds neutral), the reason says why and
         :attr:`refused_poses` counts it. A belief beyond the same bounds is
         treated as no belief.
+
+        A clock jump (module docstring) moves the phase timers by the jump first.
         """
         phase0 = self.phase
         belief = filter_state.belief if filter_state.initialised else None
@@ -511,8 +543,12 @@ class DockingSupervisor:
             world_T_base = None
         # Step since the previous cycle; a long gap (paused, no odometry) must not wind anything up.
         dt = 0.0 if self._t_last is None else min(max(t - self._t_last, 0.0), 0.5)
-        self._t_last = t
-        self._check_aborts(t, filter_state, belief)
+        if self._check_clock(t):
+            dt = 0.0
+        filter_clock_reset = (self._filter_clock_resets is not None
+                              and filter_state.clock_resets > self._filter_clock_resets)
+        self._filter_clock_resets = filter_state.clock_resets
+        self._check_aborts(t, filter_state, belief, filter_clock_reset)
         if self._reset_requested and self.phase == SEARCH:
             belief = None  # the caller has not forgotten the old belief yet
 
@@ -553,6 +589,43 @@ class DockingSupervisor:
 
     # -- internals ------------------------------------------------------------
 
+    def _check_clock(self, t: float) -> bool:
+        """Note time ``t``; True (every phase timer moved by the jump) if the clock jumped (module docstring)."""
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            return False
+        last = self._t_last
+        if not math.isfinite(t):
+            return False
+        self._t_last = t
+        if last is None or (last - CLOCK_BACK_TOLERANCE <= t <= last + CLOCK_FORWARD_JUMP):
+            return False
+        shift = t - last
+
+        def moved(v: Optional[float]) -> Optional[float]:
+            return None if v is None else v + shift
+
+        self._t_start, self._t_phase = moved(self._t_start), moved(self._t_phase)
+        self._misaligned_since, self._docked_since = moved(self._misaligned_since), moved(self._docked_since)
+        self._backout_since = moved(self._backout_since)
+        if self._push is not None:
+            self._push = (self._push[0] + shift, self._push[1])
+        self._progress = collections.deque((tp + shift, x) for tp, x in self._progress)
+        self._t_clock_jump = t
+        self.clock_jumps += 1
+        self.last_clock_jump = ("the clock jumped %s %.3f s (from %r to %r) in %s: phase timers moved with it "
+                                "(%d so far)" % ("back" if shift < 0 else "ahead", abs(shift), last, t,
+                                                 PHASE_NAMES[self.phase], self.clock_jumps))
+        return True
+
+    def _hold_start(self, t: float, hold_since: float) -> float:
+        """When a filter hold began, for its timeout: not before the last clock jump, never after ``t``."""
+        j = self._t_clock_jump
+        if j is not None and (hold_since < j or hold_since > t):
+            return j
+        return hold_since
+
     def _goto(self, t: float, phase: int, reason: str) -> None:
         if (self.phase, phase) not in ALLOWED_TRANSITIONS:
             raise SupervisorError("transition %s -> %s is not allowed" % (PHASE_NAMES[self.phase], PHASE_NAMES[phase]))
@@ -577,7 +650,8 @@ class DockingSupervisor:
         if phase == ABORTED:
             self._goal = None
 
-    def _check_aborts(self, t: float, fs: FilterState, belief: Optional[Pose2D]) -> None:
+    def _check_aborts(self, t: float, fs: FilterState, belief: Optional[Pose2D],
+                      filter_clock_reset: bool = False) -> None:
         c = self.config
         if self.phase in (IDLE, DOCKED, ABORTED):
             return
@@ -587,10 +661,12 @@ class DockingSupervisor:
         elif self.phase == SEARCH:
             if belief is None and c.search_timeout > 0 and t - self._t_phase > c.search_timeout:
                 self._goto(t, ABORTED, "aborted: no dock found within %.0f s" % c.search_timeout)
+        elif belief is None and filter_clock_reset:
+            self._goto(t, SEARCH, "the clock went back: the dock filter forgot the belief, searching again")
         elif belief is None:
             self._goto(t, ABORTED, "aborted: dock belief lost (filter reset?)")
-        elif fs.holding and fs.hold_since is not None and t - fs.hold_since > c.hold_abort_timeout:
-            held = "dock estimate on hold for %.1f s (%s)" % (t - fs.hold_since, fs.hold_reason)
+        elif fs.holding and fs.hold_since is not None and t - self._hold_start(t, fs.hold_since) > c.hold_abort_timeout:
+            held = "dock estimate on hold for %.1f s (%s)" % (t - self._hold_start(t, fs.hold_since), fs.hold_reason)
             committed = (self.phase == FINAL and self._last_b is not None and self._last_b.x >= self.commit_x)
             researches = self.rule_counts["searches"] - 1  # since start (whose search is the first)
             if researches < c.hold_research_max and not committed:
