@@ -15,6 +15,9 @@ an exception in either is logged (throttled) and the node goes to its safe
 state (no goal this cycle, a DockingState saying why) and keeps running; an
 exception escaping a rospy.Timer would end the cycle for good. A filter state
 that became non-finite (it resets itself, uninitialised) is logged as an error.
+The cycle timer survives the clock going back (``reset=True``: a plain rospy.Timer's
+thread ends when simulated time jumps back, a bag looping or ``/clock`` reset), and the
+supervisor's phase timers move with a jump (logged, and counted on ``/diagnostics``).
 
 Subscribes
     ``estimate`` (usv_docking/DockPoseEstimate): ndpe_node's, or an oracle's.
@@ -24,6 +27,10 @@ tf2
 Publishes
     ``~state`` (usv_docking/DockingState), ``~goal`` (geometry_msgs/PoseStamped),
     ``~dock`` (geometry_msgs/PoseStamped, the filtered dock, for rviz);
+    ``/diagnostics`` (status ``pbvs: dock filter``, about once a second of wall time): the
+    phase, estimates accepted and rejected with every rejection reason's count (``rejected
+    <reason>``, 0 included), ignored, state and clock resets of the filter, boat poses
+    refused as implausible, the supervisor's clock jumps and the last one;
     ``~markers`` (visualization_msgs/MarkerArray, :mod:`usv_docking.viz.markers`):
     built only while someone subscribes, at the cycle rate: the dock model's
     blocks and docking area at the belief (and, in the simulator, at the truth
@@ -44,9 +51,12 @@ from __future__ import annotations
 import collections
 import math
 import threading
+import time
 
 import rospy
 import tf2_ros
+from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_updater import Updater
 from geometry_msgs.msg import PoseStamped, TransformStamped
 from nav_msgs.msg import Odometry
 from std_srvs.srv import Trigger, TriggerResponse
@@ -62,7 +72,7 @@ from usv_docking.geometry import (
 )
 from usv_docking.msg import DockingState, DockPoseEstimate
 from usv_docking.nodes.common import TF_ERRORS, guarded, param, run_node
-from usv_docking.pbvs.dock_filter import DockFilter, estimate_from_msg
+from usv_docking.pbvs.dock_filter import REJECT_REASONS, DockFilter, estimate_from_msg
 from usv_docking.pbvs.supervisor import PHASE_NAMES, DockingSupervisor, load_pbvs_config, sync_filter
 from usv_docking.viz.markers import MarkerScene, build_markers, estimate_view, status_text
 
@@ -114,13 +124,20 @@ class PbvsNode:
         self.keep = guarded("pbvs", self.keep_estimate)  # ... nor the estimate's filter update
         self.last_phase = None
         self.state_resets = 0  # the filter's, as last logged
+        self.clock_jumps = 0  # the supervisor's, as last logged
+        self.diag = Updater()
+        self.diag.setHardwareID("pbvs")
+        self.diag.add("dock filter", self.diagnose)  # published as "pbvs: dock filter"
+        self.diag_wall = time.monotonic()
+        self.last_fs = None
         rospy.Subscriber("estimate", DockPoseEstimate, guarded("pbvs", self.on_estimate), queue_size=10)
         rospy.Service("~start", Trigger, self.on_start)
         rospy.Service("~abort", Trigger, self.on_abort)
         if self.cfg.node.autostart:
             self.supervisor.start(rospy.get_time())
+        # reset=True: a plain rospy.Timer's thread ends (ROSTimeMovedBackwardsException) when the clock goes back.
         self.timer = rospy.Timer(rospy.Duration(1.0 / self.cfg.node.rate_hz),
-                                 guarded("pbvs", self.cycle, self.safe_state))
+                                 guarded("pbvs", self.cycle, self.safe_state), reset=True)
         rospy.loginfo("pbvs: %s mode, goal frame %s in %s, %s", self.cfg.filter.mode, self.cfg.node.goal_frame,
                       self.world_frame, "started" if self.cfg.node.autostart else "waiting for ~start")
 
@@ -166,8 +183,12 @@ class PbvsNode:
             done = sync_filter(self.supervisor, self.filter, t)
             if done:
                 fs = self.filter.state(t)
+            self.last_fs = fs
         for what in done:
             rospy.loginfo("pbvs: %s", what)
+        if self.supervisor.clock_jumps > self.clock_jumps:
+            self.clock_jumps = self.supervisor.clock_jumps
+            rospy.logwarn_throttle(2.0, "pbvs: %s" % self.supervisor.last_clock_jump)
         if fs.state_resets > self.state_resets:
             self.state_resets = fs.state_resets
             rospy.logerr_throttle(2.0, "pbvs: the dock filter's state became non-finite, belief forgotten (%d so far); "
@@ -199,6 +220,33 @@ class PbvsNode:
         s.reason = out.reason
         self.state_pub.publish(s)
         self.draw(t, now, world_T_base, fs, out)
+        # On wall time: diagnostic_updater's own period is on ROS time and stops after a jump back.
+        if time.monotonic() - self.diag_wall >= 1.0:
+            self.diag_wall = time.monotonic()
+            self.diag.force_update()
+
+    def diagnose(self, stat):
+        fs, sup = self.last_fs, self.supervisor
+        if fs is None:
+            stat.summary(DiagnosticStatus.WARN, "no cycle yet")
+            return stat
+        level = DiagnosticStatus.OK
+        if fs.state_resets or sup.refused_poses or sup.clock_jumps or fs.clock_resets:
+            level = DiagnosticStatus.WARN
+        stat.summary(level, "%s: %s" % (PHASE_NAMES[sup.phase], sup.reason))
+        stat.add("phase", PHASE_NAMES[sup.phase])
+        stat.add("accepted", str(fs.accepted))
+        stat.add("rejected", str(fs.rejected))
+        for reason in REJECT_REASONS:
+            stat.add("rejected " + reason, str(fs.rejected_by_reason.get(reason, 0)))
+        stat.add("ignored", str(fs.ignored))
+        stat.add("filter last", fs.last_reason)
+        stat.add("filter state resets", str(fs.state_resets))
+        stat.add("filter clock resets", str(fs.clock_resets))
+        stat.add("boat poses refused", str(sup.refused_poses))
+        stat.add("clock jumps", str(sup.clock_jumps))
+        stat.add("last clock jump", sup.last_clock_jump)
+        return stat
 
     def markers(self, t, now, world_T_base, fs, out):
         """``~markers``, only while someone subscribes (and the truth's subscriptions only then)."""
