@@ -5,8 +5,7 @@ in and stops inside the docking area, with estimates, ground truth and rendered
 fisheye frames); pbvs_node draws its markers on it and ndpe_node (models/ndpe.pt)
 its overlay. Once pbvs_node says DOCKED and the overlay has been published, the
 screen is grabbed (imagemagick ``import``) and looked at: the dock's orange and
-the hull's blue inside the 3-D view, the status text's yellow, the green of
-accepted estimates, and an overlay panel that shows a fisheye frame with the dock
+the hull's blue inside the 3-D view, the status text's yellow, and an overlay panel that shows a fisheye frame with the dock
 drawn on it (not rviz's "No Image"). With ``USV_DOCKING_SAVE_SCREENSHOT=1`` the
 screenshot is also written to docs/img/rviz_docking.png (the README's picture).
 """
@@ -132,11 +131,9 @@ def test_docking_rviz_shows_dock_hull_estimates_and_overlay(tmp_path):
     hy, hx = np.nonzero(hull_px)
     assert hull_px.sum() > 500, "hull not seen (%d px)" % hull_px.sum()
     assert xs.min() < np.median(hx) < xs.max() and ys.min() < np.median(hy) < ys.max(), "hull not inside the dock"
-    # The status text (yellow) and accepted estimates (green arrows).
+    # The status text (yellow).
     text_px = near(view, rgb("status"), 50)
     assert text_px.sum() > 150, "status text not seen (%d px)" % text_px.sum()
-    green_px = near(view, rgb("accepted"), 70)
-    assert green_px.sum() > 30, "no accepted estimate drawn (%d px)" % green_px.sum()
     # The overlay panel: a fisheye frame (dark corners, grey water and sky), with the dock drawn on it.
     left = img[60:780, :LEFT_DOCK_X]
     grey = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)

@@ -67,7 +67,7 @@ _NEUTRAL_OUTCOMES = ("pending", "ignored", "reset")
 
 _BLOCK_GAP = 0.04  # [m] between neighbouring drawn blocks, so that the blocks read as blocks
 _LINE = 0.03  # [m] line width
-_TEXT_HEIGHT = 0.2  # [m] height of the status text's lines (readable from 1 to 12 m views)
+_TEXT_HEIGHT = 0.22  # [m] height of the status text's lines (readable from 1 to 12 m views)
 _REASON_HEIGHT = 0.12  # [m] the rejection reasons' text
 _REASONS_SHOWN = 3  # rejection reasons written out (the newest); the older rejections are only red
 
@@ -128,12 +128,13 @@ def status_text(phase: str, distance: float, heading_error: float, accepted: int
     """The status marker's lines: phase, distance [m] and heading error [rad] to the goal, counters."""
     d = "%.2f m" % distance if math.isfinite(distance) else "- m"
     h = "%+.1f deg" % math.degrees(heading_error) if math.isfinite(heading_error) else "- deg"
+    counters = ["%s %d" % (k.replace("_", "-"), int(v)) for k, v in rules.items()]
     lines = ["%s  %s  heading %s" % (phase, d, h),
              "estimates %d accepted, %d rejected" % (accepted, rejected),
-             " ".join("%s %d" % (k.replace("_", "-"), int(v)) for k, v in rules.items())]
+             " ".join(counters[:3]), " ".join(counters[3:])]
     if reason:
-        lines.append(reason if len(reason) <= 60 else reason[:57] + "...")
-    return "\n".join(lines)
+        lines.append(reason if len(reason) <= 36 else reason[:33] + "...")
+    return "\n".join(ln for ln in lines if ln)
 
 
 # --------------------------------------------------------------------------- building blocks
@@ -294,9 +295,10 @@ def build_markers(scene: MarkerScene) -> MarkerArray:
         markers.append(m)
     markers += _estimates(scene)
     if scene.status:
-        # High above the boat: in a view that follows the boat from behind it stands over the scene.
-        where = scene.boat or scene.belief or Pose2D.identity()
-        m = _marker(scene, "status", 0, Marker.TEXT_VIEW_FACING, Pose2D(where.x, where.y, 0.0), 2.2)
+        # To the boat's left, clear of a dock it sits in (short lines: about 2.5 m wide).
+        where = scene.boat.compose(Pose2D(0.0, 2.9, 0.0)) if scene.boat is not None else (
+            scene.belief or Pose2D.identity())
+        m = _marker(scene, "status", 0, Marker.TEXT_VIEW_FACING, Pose2D(where.x, where.y, 0.0), 0.3)
         m.scale.z = _TEXT_HEIGHT
         m.color = _colour("status")
         m.text = scene.status

@@ -248,7 +248,7 @@ def plot_report(run: RunRecord, dock: Optional[DockModel] = None, hull: Optional
         _draw_dock(top, dock, truth, "m", False, "dock, ground truth")
     if run.estimates:
         e = np.asarray(run.estimates)
-        top.scatter(e[:, 1], e[:, 2], s=4, c="tab:gray", alpha=0.35, label="estimates (dock position)", zorder=2)
+        top.scatter(e[:, 1], e[:, 2], s=9, c="k", alpha=0.5, lw=0, label="estimates (dock position)", zorder=5)
     path = run.boat_path()
     if path:
         xy = np.array([(p.x, p.y) for _, p in path])
