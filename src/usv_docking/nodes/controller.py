@@ -119,7 +119,8 @@ class ControllerNode:
                       self.mode.name, self.goal_frame, self.base_frame, p["rate_hz"], p["port"], p["baud"])
         if self.link.open():
             rospy.loginfo("controller: STM32 port %s open", p["port"])
-        self.timer = rospy.Timer(rospy.Duration(self.period), guarded("controller", self.cycle, self.neutral))
+        self.timer = rospy.Timer(rospy.Duration(self.period), guarded("controller", self.cycle, self.neutral),
+                                 reset=True)
 
     # -- inputs (callbacks only store) -------------------------------------------
 

@@ -129,7 +129,7 @@ class DataLoggerNode:
         self.updater.setHardwareID("none")
         self.updater.add("pairs", self._diagnose)
         # Diagnostics keep publishing even when no messages arrive.
-        self._diag_timer = rospy.Timer(rospy.Duration(0.25), lambda _e: self.updater.update())
+        self._diag_timer = rospy.Timer(rospy.Duration(0.25), lambda _e: self.updater.update(), reset=True)
 
         self.worker = threading.Thread(target=self._run_worker, name="data_logger_worker", daemon=True)
         self.worker.start()

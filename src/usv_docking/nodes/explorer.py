@@ -44,7 +44,7 @@ class ExplorerNode:
         self.pub = rospy.Publisher("cmd_vel", Twist, queue_size=1)
         rospy.Subscriber("sim/ground_truth/odom", Odometry, self.on_truth, queue_size=5)
         rospy.Subscriber("sim/ground_truth/dock", PoseStamped, self.on_dock, queue_size=1)
-        rospy.Timer(rospy.Duration(1.0 / param("rate", 10.0, float)), self.cycle)
+        rospy.Timer(rospy.Duration(1.0 / param("rate", 10.0, float)), self.cycle, reset=True)
 
     def on_truth(self, msg):
         try:

@@ -121,7 +121,7 @@ class NdpeNode:
         self.diag = Updater()
         self.diag.setHardwareID("ndpe:%s" % self.est.model_id)
         self.diag.add("ndpe", self.diagnose)
-        rospy.Timer(rospy.Duration(1.0), lambda _e: self.diag.update())
+        rospy.Timer(rospy.Duration(1.0), lambda _e: self.diag.update(), reset=True)
         self.draw = guarded("ndpe", self.overlay)  # an overlay bug never stops the estimates
         self.worker = threading.Thread(target=self.work, name="ndpe_worker", daemon=True)
         self.worker.start()

@@ -70,7 +70,7 @@ class OracleNode:
         self.pub = rospy.Publisher("~estimate", DockPoseEstimate, queue_size=10)
         rospy.Subscriber("sim/ground_truth/odom", Odometry, self.on_truth, queue_size=5)
         rospy.Subscriber("sim/ground_truth/dock", PoseStamped, self.on_dock, queue_size=1)
-        rospy.Timer(rospy.Duration(1.0 / param("rate", 10.0, float)), self.cycle)
+        rospy.Timer(rospy.Duration(1.0 / param("rate", 10.0, float)), self.cycle, reset=True)
 
     def on_truth(self, msg):
         with self.lock:
