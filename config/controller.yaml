@@ -58,6 +58,9 @@ behind_hysteresis: 0.35      # [rad] goal within this of dead astern: keep the t
 # --- mixer: v = alpha (T_r + T_l), omega = beta (T_r - T_l), T in [-1, 1] (live) ---
 alpha: 1.1                   # [m/s] half the surge speed at full effort on both thrusters (0.01 .. 10); identified on the simulator: symmetric effort 0.2-0.5 gives 0.53-1.13 m/s (re-identify on the boat)
 beta: 0.6                    # [rad/s] half the yaw rate at full differential effort (0.01 .. 10); identified on the simulator: differential effort 0.2-0.5 gives 0.25-0.57 rad/s
+surge_quadratic: 0.0          # [s/m] thrust curve: the mixer feeds v (1 + this |v|) to the surge equation (0 .. 10); quadratic over linear drag, 0: the paper's linear model
+yaw_quadratic: 0.0            # [s/rad] thrust curve: the same for omega in the yaw equation (0 .. 10); 0: linear
+reverse_ratio: 1.0            # [-] thrust curve: reverse over forward thrust at the same PWM offset (0.1 .. 2); reverse thrust is divided by it, 1: symmetric
 saturation_policy: "preserve_yaw"  # [-] preserve_yaw (cut surge, keep turning), scale (keep curvature) or clip
 
 # --- PWM to the ESCs, CLIP range (live) ---------------------------------------------

@@ -165,3 +165,54 @@ def test_non_finite_demand_rejected_and_neutral():
     assert (n.pwm_left, n.pwm_right, n.effort_left, n.effort_right) == (1500, 1500, 0.0, 0.0)
     direct = m.from_efforts(0.5, -0.5)
     assert (direct.pwm_left, direct.pwm_right) == (1700, 1300)
+
+
+# -- the thrust curve (surge_quadratic, yaw_quadratic, reverse_ratio) ----------------------------
+
+def _curve_mixer(**kw):
+    base = dict(alpha=3.0, beta=1.5, pwm_deadband=25, surge_quadratic=1.4, yaw_quadratic=2.0, reverse_ratio=0.7)
+    base.update(kw)
+    return Mixer(MixerConfig(**base))
+
+
+@pytest.mark.parametrize("v", [0.05, 0.3, 0.9, -0.2])
+def test_thrust_curve_inverts_the_steady_state_surge(v):
+    # A hull whose steady surge obeys T_l + T_r = v (1 + q |v|) / alpha in forward-thrust units, with
+    # astern thrust 0.7 of ahead at the same effort: the mixed efforts give exactly v.
+    mix = _curve_mixer().mix(v, 0.0)
+    thrust = [e if e >= 0 else 0.7 * e for e in (mix.effort_left, mix.effort_right)]
+    assert sum(thrust) == pytest.approx(v * (1 + 1.4 * abs(v)) / 3.0)
+    assert mix.effort_left == pytest.approx(mix.effort_right)
+
+
+def test_thrust_curve_yaw_and_astern_efforts():
+    mix = _curve_mixer().mix(0.0, 0.4)
+    assert mix.effort_right > 0 > mix.effort_left
+    thrust_diff = mix.effort_right - 0.7 * mix.effort_left
+    assert thrust_diff == pytest.approx(0.4 * (1 + 2.0 * 0.4) / 1.5)
+    # Astern needs more effort than ahead for the same thrust.
+    assert abs(mix.effort_left) == pytest.approx(mix.effort_right / 0.7)
+
+
+def test_defaults_are_the_papers_linear_mixer():
+    a = Mixer(MixerConfig(alpha=ALPHA, beta=BETA)).mix(0.3, -0.2)
+    t = velocity_to_thrust(0.3, -0.2, ALPHA, BETA)
+    assert (a.effort_left, a.effort_right) == (pytest.approx(t.left), pytest.approx(t.right))
+
+
+@pytest.mark.parametrize("policy", ["preserve_yaw", "scale", "clip"])
+def test_saturation_respects_the_weaker_astern_thrust(policy):
+    mix = _curve_mixer(saturation=policy).mix(-2.0, 3.0)
+    assert mix.saturated
+    for e in (mix.effort_left, mix.effort_right):
+        assert -1.0 <= e <= 1.0
+    if policy == "preserve_yaw":
+        # Full turn: the whole [-0.7, 1] thrust range goes to the difference.
+        assert mix.effort_right == pytest.approx(1.0) and mix.effort_left == pytest.approx(-1.0)
+
+
+@pytest.mark.parametrize("bad", [dict(surge_quadratic=-0.1), dict(reverse_ratio=0.0),
+                                 dict(yaw_quadratic=float("nan"))])
+def test_bad_thrust_curve_rejected(bad):
+    with pytest.raises(ControlConfigError):
+        _curve_mixer(**bad)

@@ -167,6 +167,12 @@ CONTROLLER_PARAMS.update({
     "behind_hysteresis": _f(0.35, 0.0, 1.0, "rad", "goal within this of dead astern: keep the turn direction"),
     "alpha": _f(1.1, 0.01, 10.0, "m/s", "mixer surge coefficient: v = alpha (T_r + T_l)"),
     "beta": _f(0.6, 0.01, 10.0, "rad/s", "mixer yaw coefficient: omega = beta (T_r - T_l)"),
+    "surge_quadratic": _f(0.0, 0.0, 10.0, "s/m", "thrust curve: the mixer feeds v (1 + this |v|) to the surge "
+                          "equation (quadratic drag over linear; 0: the paper's linear model)"),
+    "yaw_quadratic": _f(0.0, 0.0, 10.0, "s/rad", "thrust curve: the mixer feeds omega (1 + this |omega|) to the "
+                        "yaw equation (0: linear)"),
+    "reverse_ratio": _f(1.0, 0.1, 2.0, "-", "thrust curve: reverse over forward thrust at the same PWM offset; "
+                        "reverse thrust is divided by it (1: symmetric)"),
     "pwm_neutral": _i(1500, 800, 2200, "us", "ESC pulse width for no thrust"),
     "pwm_forward_span": _i(400, 1, 1000, "us", "pulse width added at full forward effort"),
     "pwm_reverse_span": _i(400, 1, 1000, "us", "pulse width removed at full reverse effort"),
@@ -240,6 +246,9 @@ class ControllerConfig:
     behind_hysteresis: float
     alpha: float
     beta: float
+    surge_quadratic: float
+    yaw_quadratic: float
+    reverse_ratio: float
     pwm_neutral: int
     pwm_forward_span: int
     pwm_reverse_span: int
@@ -291,7 +300,8 @@ class ControllerConfig:
         return MixerConfig(alpha=self.alpha, beta=self.beta, pwm_neutral=self.pwm_neutral,
                            pwm_forward_span=self.pwm_forward_span, pwm_reverse_span=self.pwm_reverse_span,
                            pwm_min=self.pwm_min, pwm_max=self.pwm_max, saturation=self.saturation_policy,
-                           pwm_deadband=self.pwm_deadband)
+                           pwm_deadband=self.pwm_deadband, surge_quadratic=self.surge_quadratic,
+                           yaw_quadratic=self.yaw_quadratic, reverse_ratio=self.reverse_ratio)
 
 
 # -- inputs and outputs ----------------------------------------------------------

@@ -37,6 +37,22 @@ Saturation: when the demanded (v, omega) needs an effort beyond +-1, one of
     curvature) but loses turning authority at speed.
 ``clip``
     clip each effort on its own (CLIP only): simplest, distorts both.
+
+The thrust curve (the linearisation that makes the paper's linear model fit a
+real hull; ``identify BAG`` measures every term from a MANUAL step test):
+
+* ``surge_quadratic`` q_v [s/m] and ``yaw_quadratic`` q_w [s/rad]: drag grows
+  with speed, so the steady-state surge speed is not proportional to the
+  thrust. The mixer feeds the paper's equations ``v (1 + q_v |v|)`` and
+  ``omega (1 + q_w |omega|)`` instead of v and omega: ``alpha`` and ``beta``
+  are then the low-speed slopes, and the model holds over the whole speed
+  range (linear drag d1 plus quadratic d2 gives q_v = d2 / d1). 0: the
+  paper's linear model.
+* ``reverse_ratio`` [-]: reverse thrust over forward thrust at the same PWM
+  offset (propellers pitched for forward thrust give 0.6-0.8). The paper's
+  thrusts T then are fractions of the *forward* full thrust, so T lies in
+  [-reverse_ratio, 1]; saturation works in that range and a reverse thrust is
+  divided by the ratio on its way to an effort. 1: symmetric thrusters.
 """
 
 from __future__ import annotations
@@ -56,6 +72,7 @@ __all__ = [
     "velocity_to_thrust",
     "thrust_to_velocity",
     "saturate_efforts",
+    "linearise",
     "effort_to_pwm",
     "pwm_to_effort",
 ]
@@ -94,28 +111,39 @@ def velocity_to_thrust(v: float, omega: float, alpha: float, beta: float) -> Thr
     return ThrustPair(left=(beta * v - alpha * omega) / den, right=(beta * v + alpha * omega) / den)
 
 
-def saturate_efforts(left: float, right: float, policy: str = "preserve_yaw") -> Tuple[ThrustPair, bool]:
-    """Bring both efforts into [-1, 1] by ``policy``; returns (efforts, saturated).
+def saturate_efforts(left: float, right: float, policy: str = "preserve_yaw",
+                     reverse_limit: float = 1.0) -> Tuple[ThrustPair, bool]:
+    """Bring both efforts into [-reverse_limit, 1] by ``policy``; returns (efforts, saturated).
 
-    Efforts already inside [-1, 1] come back unchanged with ``saturated`` False.
+    Efforts already inside come back unchanged with ``saturated`` False.
+    ``reverse_limit`` is the mixer's ``reverse_ratio`` when the efforts are
+    thrusts in units of the forward full thrust (1: the symmetric [-1, 1]).
     """
     if policy not in SATURATION_POLICIES:
         raise ControlConfigError("unknown saturation policy %r (one of %s)" % (policy, SATURATION_POLICIES))
-    if abs(left) <= 1.0 and abs(right) <= 1.0:
+    lo = -float(reverse_limit)
+    if not lo < 0.0:
+        raise ControlConfigError("reverse_limit must be > 0, got %r" % (reverse_limit,))
+    if lo <= left <= 1.0 and lo <= right <= 1.0:
         return ThrustPair(left, right), False
     if policy == "scale":
-        k = 1.0 / max(abs(left), abs(right))
+        k = min(1.0 / e if e > 0.0 else lo / e for e in (left, right) if e != 0.0)
         out = ThrustPair(left * k, right * k)
     elif policy == "clip":
-        out = ThrustPair(_clamp(left, -1.0, 1.0), _clamp(right, -1.0, 1.0))
+        out = ThrustPair(_clamp(left, lo, 1.0), _clamp(right, lo, 1.0))
     else:
+        half = 0.5 * (1.0 - lo)
         common = 0.5 * (right + left)
-        diff = _clamp(0.5 * (right - left), -1.0, 1.0)
-        room = 1.0 - abs(diff)
-        common = _clamp(common, -room, room)
+        diff = _clamp(0.5 * (right - left), -half, half)
+        common = _clamp(common, lo + abs(diff), 1.0 - abs(diff))
         out = ThrustPair(common - diff, common + diff)
-    # Guard the +-1 bound against rounding in the sums above.
-    return ThrustPair(_clamp(out.left, -1.0, 1.0), _clamp(out.right, -1.0, 1.0)), True
+    # Guard the bounds against rounding in the sums above.
+    return ThrustPair(_clamp(out.left, lo, 1.0), _clamp(out.right, lo, 1.0)), True
+
+
+def linearise(rate: float, quadratic: float) -> float:
+    """``rate (1 + quadratic |rate|)``: the thrust curve's bend applied to a demanded speed or yaw rate."""
+    return rate * (1.0 + quadratic * abs(rate))
 
 
 @dataclass(frozen=True)
@@ -132,6 +160,9 @@ class MixerConfig:
         saturation: one of :data:`SATURATION_POLICIES`.
         pwm_deadband: the ESCs' deadband [us] each side of neutral; a nonzero effort e maps to
             neutral +- (pwm_deadband + |e| (span - pwm_deadband)). 0: no compensation.
+        surge_quadratic: thrust curve's surge bend q_v [s/m] (module docstring); 0: linear.
+        yaw_quadratic: thrust curve's yaw bend q_w [s/rad]; 0: linear.
+        reverse_ratio: reverse over forward thrust at the same PWM offset [-]; 1: symmetric.
     """
 
     alpha: float
@@ -143,9 +174,18 @@ class MixerConfig:
     pwm_max: int = 1900
     saturation: str = "preserve_yaw"
     pwm_deadband: int = 0
+    surge_quadratic: float = 0.0
+    yaw_quadratic: float = 0.0
+    reverse_ratio: float = 1.0
 
     def __post_init__(self) -> None:
         _check_coefficients(self.alpha, self.beta)
+        for name in ("surge_quadratic", "yaw_quadratic"):
+            q = getattr(self, name)
+            if not (math.isfinite(q) and q >= 0.0):
+                raise ControlConfigError("%s must be finite and >= 0, got %r" % (name, q))
+        if not (math.isfinite(self.reverse_ratio) and self.reverse_ratio > 0.0):
+            raise ControlConfigError("reverse_ratio must be finite and > 0, got %r" % (self.reverse_ratio,))
         if not self.pwm_min <= self.pwm_neutral <= self.pwm_max:
             raise ControlConfigError("need pwm_min <= pwm_neutral <= pwm_max, got %r <= %r <= %r"
                                      % (self.pwm_min, self.pwm_neutral, self.pwm_max))
@@ -198,7 +238,8 @@ class MixerOutput:
     Attributes:
         effort_left, effort_right: efforts after saturation [-1, 1].
         pwm_left, pwm_right: pulse widths after CLIP [us].
-        raw_left, raw_right: efforts straight from the inverse kinematics [-].
+        raw_left, raw_right: thrusts straight from the inverse kinematics [-] (fractions of the
+            forward full thrust; the efforts themselves when reverse_ratio is 1).
         saturated: True when the saturation policy had to change the efforts.
     """
 
@@ -220,11 +261,20 @@ class Mixer:
         self.config = config
 
     def mix(self, u_v: float, u_omega: float) -> MixerOutput:
-        """Allocate a surge demand [m/s] and yaw-rate demand [rad/s] to the two thrusters."""
+        """Allocate a surge demand [m/s] and yaw-rate demand [rad/s] to the two thrusters.
+
+        Through the thrust curve (module docstring): the demands are bent by the quadratic
+        terms, the paper's equations give thrusts in [-reverse_ratio, 1] after saturation,
+        and a reverse thrust becomes the effort that gives it.
+        """
         c = self.config
-        raw = velocity_to_thrust(u_v, u_omega, c.alpha, c.beta)
-        eff, saturated = saturate_efforts(raw.left, raw.right, c.saturation)
-        return MixerOutput(eff.left, eff.right, effort_to_pwm(eff.left, c), effort_to_pwm(eff.right, c),
+        if not (math.isfinite(u_v) and math.isfinite(u_omega)):
+            raise ControlInputError("mixer input is not finite: v=%r omega=%r" % (u_v, u_omega))
+        raw = velocity_to_thrust(linearise(u_v, c.surge_quadratic), linearise(u_omega, c.yaw_quadratic),
+                                 c.alpha, c.beta)
+        thrust, saturated = saturate_efforts(raw.left, raw.right, c.saturation, c.reverse_ratio)
+        left, right = (t if t >= 0.0 else _clamp(t / c.reverse_ratio, -1.0, 0.0) for t in thrust)
+        return MixerOutput(left, right, effort_to_pwm(left, c), effort_to_pwm(right, c),
                            raw.left, raw.right, saturated)
 
     def from_efforts(self, left: float, right: float) -> MixerOutput:
