@@ -17,7 +17,9 @@
                and the simulated STM32 on a pty, which this launch's controller opens as its port
                (port:= defaults to that pty); seed:=, start:=, realtime_factor:=
      estimator:=ndpe (default: ndpe_node on the fisheye, model:=) or, with source:=sim only,
-     oracle (the simulator's ground truth + noise, no images rendered). -->
+     oracle (the simulator's ground truth + noise, no images rendered).
+     record:=true writes the run's bag (record_prefix:=, default ~/.ros/docking_<date>.bag) with the
+     topics docking_report reads:  rosrun usv_docking docking_report BAG -->
 <launch>
   <arg name="ns" default="/"/>
   <arg name="t265" default="true"/>
@@ -29,6 +31,8 @@
   <arg name="estimator" default="ndpe"/>  <!-- ndpe | oracle (source:=sim only) -->
   <arg name="autostart" default="false"/>
   <arg name="rviz" default="false"/>
+  <arg name="record" default="false"/>
+  <arg name="record_prefix" default="docking"/>  <!-- relative: under ROS_HOME (~/.ros) -->
   <!-- camera_pose_frame -> base_link: base_link 0.45 m behind and 0.25 m below the T265
        (config/frames.yaml base_in_pose_frame; the simulator's mount). Measure your boat's:
        docs/commissioning.md, "Mount". -->
@@ -90,5 +94,9 @@
       <remap from="odom" to="/camera/odom/sample"/>
     </node>
     <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(find usv_docking)/config/docking.rviz"/>
+    <!-- The topics of usv_docking.viz.report.REPORT_TOPICS that exist on the boat (plus the simulator's with source:=sim). -->
+    <node if="$(arg record)" pkg="rosbag" type="record" name="record" output="screen"
+          args="-o $(arg record_prefix) /pbvs/state /ndpe/estimate /estimator/estimate /camera/odom/sample
+                /controller/command /tf_static /sim/ground_truth/odom /sim/ground_truth/dock /sim/contact"/>
   </group>
 </launch>

@@ -69,6 +69,19 @@ def test_every_roslaunch_line_resolves(line):
     assert "/controller" in r.stdout or "/data_logger" in r.stdout, r.stdout
 
 
+def test_record_adds_the_bag_recorder_with_the_report_topics():
+    from usv_docking.viz.report import REPORT_TOPICS
+    env = dict(os.environ)
+    plain = run(["roslaunch", "--nodes", "usv_docking", "docking.launch", "source:=topics"], env)
+    rec = run(["roslaunch", "--nodes", "usv_docking", "docking.launch", "source:=topics", "record:=true"], env)
+    assert plain.returncode == 0 and rec.returncode == 0, plain.stdout + rec.stdout
+    assert "/record" not in plain.stdout.split() and "/record" in rec.stdout.split()
+    args = run(["roslaunch", "--args", "/record", "usv_docking", "docking.launch", "source:=topics", "record:=true"], env)
+    assert args.returncode == 0, args.stdout
+    for topic in REPORT_TOPICS:
+        assert topic in args.stdout.split(), (topic, args.stdout)
+
+
 def test_readme_step_3_on_the_simulator(tmp_path):
     block = [c for c in commands(README_BOAT) if "source:=sim" in c or c.startswith(("rosservice", "rostopic"))]
     launch, start, estop = block[0], block[1], block[2]
