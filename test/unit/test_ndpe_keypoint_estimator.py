@@ -145,3 +145,15 @@ def test_the_range_term_grows_with_distance_and_is_zero_when_off():
     assert np.allclose(range_covariance(10.0, 1.0, 10.0), np.diag([1.0, 1.0, math.radians(10.0) ** 2]))
     assert np.allclose(range_covariance(5.0, 1.0, 0.0)[0, 0], (1.0 * 0.125) ** 2)
     assert not range_covariance(8.0, 0.0, 0.0).any()
+
+
+def test_gates_keep_the_accuracy_bars_on_dev_before_answering_more():
+    from usv_docking.ndpe.keypoint_estimator import choose_gates
+    tables, truth, visible = _tables()
+    grid = {"score_threshold": (0.4,), "max_rms_px": (2.0,), "min_inlier_fraction": (0.0,),
+            "min_keypoints": (5,), "max_range_m": (8.0, 100.0), "range_sigma_10m": (0.0, 2.0),
+            "range_yaw_10m_deg": (0.0,)}
+    pnp, fig = choose_gates(tables, truth, visible, grid)
+    # The far answers (1.5 m off at 9-11 m) would break the 5-10 m RMSE bar: the range gate drops them.
+    assert pnp["max_range_m"] == 8.0 and fig["dev_within_bars"] and fig["dev_answered"] == 200
+    assert fig["dev_confident_wrong"] == 0

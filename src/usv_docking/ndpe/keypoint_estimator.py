@@ -445,13 +445,17 @@ def run_on_frames(est: KeypointEstimator, frames: Mapping[str, np.ndarray], limi
 #: The gates and range terms ``calibrate`` chooses among on the development frames.
 TUNE_GRID = {"score_threshold": (0.3, 0.4, 0.5), "max_rms_px": (1.0, 1.5, 2.0, 3.0, 4.0),
              "min_inlier_fraction": (0.0, 0.6), "min_keypoints": (5, 6, 8), "max_range_m": (8.0, 10.0, 100.0),
-             "range_sigma_10m": (0.0, 0.5, 1.0, 1.5, 2.0), "range_yaw_10m_deg": (0.0, 5.0, 20.0)}
+             "range_sigma_10m": (0.0, 0.5, 1.0, 1.5, 2.0, 3.0), "range_yaw_10m_deg": (0.0, 5.0, 20.0)}
 #: The fraction of per-axis errors within 2 sigma that the covariance scale is set to on dev frames.
 COVERAGE_TARGET = 0.95
 #: A confident answer: the larger position sigma under this [m] (the confident-wrong count's bar).
 CONFIDENT_SIGMA_M = 0.5
 #: ... which is wrong when the dock is absent or the position is off by more than this [m].
 WRONG_M = 1.0
+#: Accuracy a combination must keep on the dev frames, per band of true distance [m]:
+#: (from, to, position RMSE [m], yaw RMSE [deg]), the held-out bars of docs/ndpe.md with DEV_MARGIN.
+DEV_BARS = ((0.0, 5.0, 0.15, 4.0), (5.0, 10.0, 0.5, 6.0))
+DEV_MARGIN = 0.8
 
 
 def _detections(est: KeypointEstimator, frames: Mapping[str, np.ndarray], i: int):
@@ -501,9 +505,11 @@ def choose_gates(tables: Mapping[float, Mapping[str, np.ndarray]], truth: np.nda
     covariance is ``cov_scale * fit + range_covariance``, with ``cov_scale`` set so that
     :data:`COVERAGE_TARGET` of the per-axis errors lie within 2 sigma. A combination is admissible
     when none of its answers is confidently wrong (larger position sigma under
-    :data:`CONFIDENT_SIGMA_M` with the dock absent or an error over :data:`WRONG_M`); of those the
-    one answering the most dock frames wins (ties: the lower position RMSE). Returns
-    (pnp settings, dev figures) or None when nothing is admissible; ``table`` receives every row.
+    :data:`CONFIDENT_SIGMA_M` with the dock absent or an error over :data:`WRONG_M`) and its
+    position and yaw RMSE in each band of :data:`DEV_BARS` are within the bars times
+    :data:`DEV_MARGIN`; of those the one answering the most dock frames wins (ties: the lower
+    position RMSE). Returns (pnp settings, dev figures), or None when no combination answers
+    anything; ``table`` receives every row.
     """
     g = dict(TUNE_GRID if grid is None else grid)
     best = None
@@ -517,6 +523,9 @@ def choose_gates(tables: Mapping[float, Mapping[str, np.ndarray]], truth: np.nda
         err = np.stack([t["pose"][:, 0] - tru[:, 0], t["pose"][:, 1] - tru[:, 1],
                         np.arctan2(np.sin(t["pose"][:, 2] - tru[:, 2]), np.cos(t["pose"][:, 2] - tru[:, 2]))], 1)
         dist = np.hypot(t["pose"][:, 0], t["pose"][:, 1])
+        true_dist = np.hypot(tru[:, 0], tru[:, 1])
+        bands = [((true_dist >= lo) & (true_dist < hi), bar_m * DEV_MARGIN, math.radians(bar_deg) * DEV_MARGIN)
+                 for lo, hi, bar_m, bar_deg in DEV_BARS]
         cdiag = np.stack([t["cov"][:, 0, 0], t["cov"][:, 1, 1], t["cov"][:, 2, 2]], 1)
         f3 = (dist / 10.0) ** 3
         for rms in g["max_rms_px"]:
@@ -549,9 +558,16 @@ def choose_gates(tables: Mapping[float, Mapping[str, np.ndarray]], truth: np.nda
                                 rmse = float(np.sqrt(np.mean(err[on, 0] ** 2 + err[on, 1] ** 2)))
                                 cov2 = float(np.mean(e <= 2.0 * np.sqrt(scale * c + x)))
                                 cov1 = float(np.mean(e <= np.sqrt(scale * c + x)))
+                                bars_ok = True
+                                for band, bar_pos, bar_yaw in bands:
+                                    m = on & band
+                                    if m.any() and (np.mean(err[m, 0] ** 2 + err[m, 1] ** 2) > bar_pos ** 2
+                                                    or np.mean(err[m, 2] ** 2) > bar_yaw ** 2):
+                                        bars_ok = False
                                 if table is not None:
-                                    table.append((thr, rms, frac, kmin, rmax, a10, y10, answered, wrong, rmse, scale))
-                                key = (wrong == 0, answered, -rmse)
+                                    table.append((thr, rms, frac, kmin, rmax, a10, y10, answered, wrong, rmse, scale,
+                                                  bars_ok))
+                                key = (wrong == 0 and bars_ok, wrong == 0, answered, -rmse)
                                 if best is None or key > best[0]:
                                     best = (key, {"score_threshold": thr, "max_rms_px": rms,
                                                   "min_inlier_fraction": frac, "min_keypoints": kmin,
@@ -559,7 +575,7 @@ def choose_gates(tables: Mapping[float, Mapping[str, np.ndarray]], truth: np.nda
                                                   "range_yaw_10m_deg": y10, "cov_scale": scale},
                                             {"dev_answered": answered, "dev_confident_wrong": wrong,
                                              "dev_pos_rmse_m": rmse, "dev_coverage_1sigma": cov1,
-                                             "dev_coverage_2sigma": cov2})
+                                             "dev_coverage_2sigma": cov2, "dev_within_bars": bool(bars_ok)})
     return None if best is None else (best[1], best[2])
 
 
