@@ -133,6 +133,20 @@ def manual_speeds(bag: str):
     return out
 
 
+def applied_modes(bag: str):
+    """How often /stm32_sim/applied said each mode while thrust was applied (PWM off neutral)."""
+    import rosbag
+
+    names = {0: "STOP", 1: "MANUAL", 2: "AUTO"}
+    counts = {}
+    with rosbag.Bag(bag) as b:
+        for _topic, msg, _t in b.read_messages(topics=["/stm32_sim/applied"]):
+            if msg.left_pwm != 1500 or msg.right_pwm != 1500:
+                name = names.get(msg.mode, str(msg.mode))
+                counts[name] = counts.get(name, 0) + 1
+    return counts
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--realtime-factor", type=float, default=4.0)
@@ -180,6 +194,7 @@ def main() -> int:
                       "current_speed": load_world_config().current.speed},
         "fit_s": round(fit_s, 2),
         "manual_speed": {"config/controller.yaml": manual_speeds(bag)},
+        "applied_mode_while_thrusting": applied_modes(bag),
         "command": "make bench-identify",
         "figure": os.path.relpath(a.png, ROOT),
         "machine": machine_description(),
@@ -192,6 +207,7 @@ def main() -> int:
         bag2 = os.path.join(out_dir, "identify_step_test_verify.bag")
         record(bag2, a.realtime_factor, a.seed, overlay=overlay)
         results["manual_speed"]["with the identified overlay"] = manual_speeds(bag2)
+    print("bench-identify: /stm32_sim/applied mode while thrusting: %s" % results["applied_mode_while_thrusting"])
     for name, speeds in results["manual_speed"].items():
         print("bench-identify: MANUAL speed, %s: %s" % (name, ", ".join(
             "%.2f -> %.2f m/s" % (s["cmd_vel"], s["surge"]) for s in speeds)), flush=True)

@@ -239,3 +239,17 @@ def test_round_trip_time_over_the_pty(sim_and_link):
     assert link.rtt_percentile(50) < 20.0
     assert link.rtt_percentile(99) < 250.0
     assert link.stats.crc_errors == 0 and sim.decoder_stats.crc_errors == 0
+
+
+def test_applied_mode_is_the_mode_in_force():
+    from usv_docking.stm32.mcu_sim import MODE_AUTO, MODE_MANUAL, MODE_STOP, applied_mode
+
+    # Armed under a MANUAL host: MANUAL (it said AUTO whenever armed before).
+    assert applied_mode(True, MODE_MANUAL, 0.02, 0.5) == MODE_MANUAL
+    assert applied_mode(True, MODE_AUTO, 0.02, 0.5) == MODE_AUTO
+    # Disarmed (watchdog, estop, STOP, a MANUAL command gone stale): STOP whatever the host asked.
+    for host in (MODE_MANUAL, MODE_AUTO, MODE_STOP, None):
+        assert applied_mode(False, host, 0.02, 0.5) == MODE_STOP
+    # An old host mode is not trusted; no host command at all: AUTO, as a bare board reports.
+    assert applied_mode(True, MODE_MANUAL, 2.0, 0.5) == MODE_AUTO
+    assert applied_mode(True, None, float("inf"), 0.5) == MODE_AUTO

@@ -54,7 +54,26 @@ from usv_docking.stm32.protocol import (
     encode,
 )
 
-__all__ = ["McuSimError", "McuConfig", "McuLogic", "McuSim"]
+__all__ = ["McuSimError", "McuConfig", "McuLogic", "McuSim", "applied_mode"]
+
+
+#: Mode values as in ThrustCommand.msg (and control.cascade.Mode).
+MODE_STOP, MODE_MANUAL, MODE_AUTO = 0, 1, 2
+
+
+def applied_mode(armed: bool, host_mode: Optional[int], host_age: float, timeout: float) -> int:
+    """The mode actually in force at the thrusters, for the simulated board's ``applied`` topic.
+
+    The MCU itself knows only armed or not (the wire carries no mode): disarmed is STOP whatever
+    the host asked; armed, the thrust comes from the host's mode in its latest command, when one
+    was heard within ``timeout`` seconds (``host_age``). An armed board with no such command (a
+    host that publishes none) reports AUTO.
+    """
+    if not armed:
+        return MODE_STOP
+    if host_mode in (MODE_MANUAL, MODE_AUTO) and 0.0 <= host_age <= timeout:
+        return int(host_mode)
+    return MODE_AUTO
 
 
 class McuSimError(Stm32Error):
