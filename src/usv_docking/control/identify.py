@@ -2,9 +2,10 @@
 
 ``roslaunch usv_docking step_test.launch`` drives the boat in MANUAL through
 surge steps (forward and astern) and yaw steps, each held and then coasted,
-and records the commanded PWM (``/controller/command``) and the T265's body
-twist (``/camera/odom/sample``). This module fits, from those two alone, the
-hull model the paper's mixer inverts::
+and records the commanded PWM (``/controller/command``; in the simulator also
+the MCU's applied PWM, which is preferred) and the T265's odometry
+(``/camera/odom/sample``: body twist and heading). This module fits, from those
+alone, the hull model the paper's mixer inverts::
 
     thrust of one thruster      F(p) = K (p - n - d)          p > n + d   (forward)
                                 F(p) = K r (p - n + d_r)      p < n - d_r (astern)
@@ -13,7 +14,8 @@ hull model the paper's mixer inverts::
     surge                       u' = (T_l + T_r) / m - D1 u - D2 u |u|
     yaw                         r' = c (T_r - T_l) - G1 r - G2 r |r|
 
-per unit mass (mass, inertia and the thrust's absolute size cannot be told
+plus a steady water current in the odometry's frame (the drag acts on the speed through the
+water), per unit mass (mass, inertia and the thrust's absolute size cannot be told
 apart from speeds alone, and the mixer needs none of them). The fit is
 linear least squares on the integrated equations (windows of
 ``window`` seconds: no differentiation of noisy odometry) for every
