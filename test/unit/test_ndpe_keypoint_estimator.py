@@ -132,12 +132,12 @@ def test_gates_answer_the_most_with_none_confidently_wrong():
     pnp, fig = choose_gates(tables, truth, visible, grid, table=rows)
     assert fig["dev_confident_wrong"] == 0
     assert pnp["max_rms_px"] == 2.0  # 3 px lets the absent-dock answers through
-    # Without the range term the far answers' sigma (0.1 m) would be confident and 1.5 m wrong:
-    # keeping them needs the term, so it is chosen and every dock frame is answered.
-    assert pnp["range_sigma_10m"] > 0 and fig["dev_answered"] == 260
-    no_term = [r for r in rows if r[1] == 2.0 and r[5] == 0.0]
-    assert no_term and no_term[0][8] > 0
-    assert 0.93 <= fig["dev_coverage_2sigma"] <= 0.97
+    # Without the range term the far answers (sigma 0.1 m, 1.5 m off) can only be covered by
+    # scaling every covariance up, the near ones' too: the term is the sharper answer, and chosen.
+    assert pnp["range_sigma_10m"] == 2.0 and fig["dev_answered"] == 260
+    no_term = [r for r in rows if r[1] == 2.0 and r[5] == 0.0][0]
+    assert no_term[10] > 50 * pnp["cov_scale"] and no_term[15] > 2 * [r for r in rows if r[1] == 2.0 and r[5] == 2.0][0][15]
+    assert fig["dev_coverage_2sigma"] >= 0.95
 
 
 def test_the_range_term_grows_with_distance_and_is_zero_when_off():

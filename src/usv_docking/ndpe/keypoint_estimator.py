@@ -69,12 +69,13 @@ FORMAT = "usv_docking.ndpe_keypoints/1"
 DEFAULT_MOUNT = CameraMount(0.45, 0.0, 0.25)
 _PNP_DEFAULTS = {"score_threshold": 0.3, "min_keypoints": MIN_KEYPOINTS, "max_rms_px": 4.0,
                  "min_pixel_sigma": 0.7, "cov_scale": 1.0, "min_inlier_fraction": 0.0,
-                 "max_range_m": 100.0, "range_sigma_10m": 0.0, "range_yaw_10m_deg": 0.0}
+                 "max_range_m": 100.0, "range_sigma_10m": 0.0, "range_yaw_10m_deg": 0.0, "yaw_cov_scale": 1.0}
 #: Bounds of every pnp setting; the ones after ``cov_scale`` are optional (their default: no such gate / term).
 _PNP_BOUNDS = {"score_threshold": (0.0, 1.0), "min_keypoints": (4, 256), "max_rms_px": (0.1, 100.0),
                "min_pixel_sigma": (0.01, 100.0), "cov_scale": (1e-4, 1e4), "min_inlier_fraction": (0.0, 1.0),
-               "max_range_m": (0.5, 1000.0), "range_sigma_10m": (0.0, 100.0), "range_yaw_10m_deg": (0.0, 180.0)}
-_PNP_OPTIONAL = ("min_inlier_fraction", "max_range_m", "range_sigma_10m", "range_yaw_10m_deg")
+               "max_range_m": (0.5, 1000.0), "range_sigma_10m": (0.0, 100.0), "range_yaw_10m_deg": (0.0, 180.0),
+               "yaw_cov_scale": (1e-4, 1e4)}
+_PNP_OPTIONAL = ("min_inlier_fraction", "max_range_m", "range_sigma_10m", "range_yaw_10m_deg", "yaw_cov_scale")
 #: A first pass whose detections span less than this [px, full frame] takes a second look at a
 #: full-resolution crop of ZOOM_CROP (rows, columns) around them (:meth:`KeypointEstimator.zoomed`).
 ZOOM_MAX_SPAN = 130.0
@@ -380,7 +381,8 @@ class KeypointEstimator:
         Gates: at least ``min_keypoints`` detections above ``score_threshold``, a fit with at least
         ``min_keypoints`` inliers that are at least ``min_inlier_fraction`` of the detections, an
         RMS residual over the inliers of at most ``max_rms_px``, and a dock no further than
-        ``max_range_m``. The covariance is the fit's plus :func:`range_covariance`.
+        ``max_range_m``. The covariance is the fit's (its yaw row and column scaled by
+        ``yaw_cov_scale``) plus :func:`range_covariance`.
         """
         p = self.pnp if pnp is None else pnp
         w = np.where(score >= p["score_threshold"], score, 0.0)
@@ -398,8 +400,9 @@ class KeypointEstimator:
         d = math.hypot(float(res.pose[0]), float(res.pose[1]))
         if d > p.get("max_range_m", _PNP_DEFAULTS["max_range_m"]):
             return None
+        k = np.array([1.0, 1.0, math.sqrt(p.get("yaw_cov_scale", 1.0))])
         extra = range_covariance(d, p.get("range_sigma_10m", 0.0), p.get("range_yaw_10m_deg", 0.0))
-        return res._replace(cov=res.cov + extra)
+        return res._replace(cov=res.cov * np.outer(k, k) + extra)
 
 
 def range_covariance(distance: float, sigma_10m: float, yaw_10m_deg: float) -> np.ndarray:
@@ -456,6 +459,8 @@ WRONG_M = 1.0
 #: (from, to, position RMSE [m], yaw RMSE [deg]), the held-out bars of docs/ndpe.md with DEV_MARGIN.
 DEV_BARS = ((0.0, 5.0, 0.15, 4.0), (5.0, 10.0, 0.5, 6.0))
 DEV_MARGIN = 0.8
+#: Answers within this true distance [m] count first: the last metres are where docking needs them.
+NEAR_M = 5.0
 
 
 def _detections(est: KeypointEstimator, frames: Mapping[str, np.ndarray], i: int):
@@ -496,19 +501,47 @@ def _fit_table(est: KeypointEstimator, dev: Mapping[str, np.ndarray], dets: list
             "pose": np.array([r[4] for r in rows]), "cov": np.array([r[5] for r in rows])}
 
 
+def _coverage_scale(e: np.ndarray, c: np.ndarray, x: np.ndarray, groups: list) -> float:
+    """The smallest scale s in [1, 1e3] that puts COVERAGE_TARGET of |e| within 2 sqrt(s c + x) in every
+    column and every group of rows (boolean masks; an empty group is skipped).
+
+    Never below 1: the fit's covariance from its own residual scatter is a floor, which only an
+    error the residuals cannot see (the range term's, a scale above 1) adds to.
+    """
+    groups = [g for g in groups if g.any()]
+
+    def worst(s):
+        inside = e <= 2.0 * np.sqrt(s * c + x)
+        return min(float(np.min(inside[g].mean(axis=0))) for g in groups)
+
+    lo, hi = 1.0, 1e3
+    if worst(lo) >= COVERAGE_TARGET:
+        return lo
+    for _ in range(40):  # every coverage grows with s: bisect in log
+        mid = math.sqrt(lo * hi)
+        if worst(mid) < COVERAGE_TARGET:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
 def choose_gates(tables: Mapping[float, Mapping[str, np.ndarray]], truth: np.ndarray, visible: np.ndarray,
                  grid: Mapping[str, tuple] = None, table: Optional[list] = None):
     """The gates and covariance model that answer the most dock frames with none confidently wrong.
 
     ``tables``: per score threshold, :func:`_fit_table`'s arrays; ``truth`` (N, 3) poses, ``visible`` (N,)
     whether the dock is in view. For each combination of ``grid`` (default :data:`TUNE_GRID`) the
-    covariance is ``cov_scale * fit + range_covariance``, with ``cov_scale`` set so that
-    :data:`COVERAGE_TARGET` of the per-axis errors lie within 2 sigma. A combination is admissible
+    covariance is the fit's scaled (``cov_scale``; its yaw part by ``yaw_cov_scale`` more) plus
+    ``range_covariance``, each scale the smallest that puts :data:`COVERAGE_TARGET` of each of
+    its axes' errors within 2 sigma, both within and beyond :data:`NEAR_M` (so neither the near
+    nor the far answers' covariance is carried by the other's). A combination is admissible
     when none of its answers is confidently wrong (larger position sigma under
     :data:`CONFIDENT_SIGMA_M` with the dock absent or an error over :data:`WRONG_M`) and its
     position and yaw RMSE in each band of :data:`DEV_BARS` are within the bars times
-    :data:`DEV_MARGIN`; of those the one answering the most dock frames wins (ties: the lower
-    position RMSE). Returns (pnp settings, dev figures), or None when no combination answers
+    :data:`DEV_MARGIN`; of those the one answering the most dock frames within :data:`NEAR_M`
+    wins (ties: the most answered in all, then the sharpest, i.e. the smallest median position
+    sigma, then the lower position RMSE). Returns (pnp settings, dev figures), or None when no combination answers
     anything; ``table`` receives every row.
     """
     g = dict(TUNE_GRID if grid is None else grid)
@@ -540,14 +573,10 @@ def choose_gates(tables: Mapping[float, Mapping[str, np.ndarray]], truth: np.nda
                             for y10 in g["range_yaw_10m_deg"]:
                                 extra = np.stack([(a10 * f3) ** 2, (a10 * f3) ** 2, (math.radians(y10) * f3) ** 2], 1)
                                 e, c, x = np.abs(err[on]), cdiag[on], extra[on]
-                                lo, hi = 1e-3, 1e3
-                                for _ in range(40):  # the coverage grows with the scale: bisect in log
-                                    mid = math.sqrt(lo * hi)
-                                    if np.mean(e <= 2.0 * np.sqrt(mid * c + x)) < COVERAGE_TARGET:
-                                        lo = mid
-                                    else:
-                                        hi = mid
-                                scale = hi
+                                groups = [true_dist[on] < NEAR_M, true_dist[on] >= NEAR_M]
+                                scale = _coverage_scale(e[:, :2], c[:, :2], x[:, :2], groups)
+                                yaw_scale = _coverage_scale(e[:, 2:], scale * c[:, 2:], x[:, 2:], groups)
+                                c = c * np.array([scale, scale, scale * yaw_scale])
                                 a = scale * t["cov"][acc, 0, 0] + extra[acc, 0]
                                 b = scale * t["cov"][acc, 0, 1]
                                 d = scale * t["cov"][acc, 1, 1] + extra[acc, 1]
@@ -555,25 +584,29 @@ def choose_gates(tables: Mapping[float, Mapping[str, np.ndarray]], truth: np.nda
                                 bad = ~vis[acc] | (np.hypot(err[acc, 0], err[acc, 1]) > WRONG_M)
                                 wrong = int(np.sum((sig < CONFIDENT_SIGMA_M) & bad))
                                 answered = int(on.sum())
+                                near = int((on & (true_dist < NEAR_M)).sum())
                                 rmse = float(np.sqrt(np.mean(err[on, 0] ** 2 + err[on, 1] ** 2)))
-                                cov2 = float(np.mean(e <= 2.0 * np.sqrt(scale * c + x)))
-                                cov1 = float(np.mean(e <= np.sqrt(scale * c + x)))
+                                cov2 = float(np.mean(e <= 2.0 * np.sqrt(c + x)))
+                                cov1 = float(np.mean(e <= np.sqrt(c + x)))
                                 bars_ok = True
                                 for band, bar_pos, bar_yaw in bands:
                                     m = on & band
                                     if m.any() and (np.mean(err[m, 0] ** 2 + err[m, 1] ** 2) > bar_pos ** 2
                                                     or np.mean(err[m, 2] ** 2) > bar_yaw ** 2):
                                         bars_ok = False
+                                sharp = float(np.median(sig[on[acc]])) if on.any() else 0.0
                                 if table is not None:
                                     table.append((thr, rms, frac, kmin, rmax, a10, y10, answered, wrong, rmse, scale,
-                                                  bars_ok))
-                                key = (wrong == 0 and bars_ok, wrong == 0, answered, -rmse)
+                                                  bars_ok, near, yaw_scale, cov2, sharp))
+                                key = (wrong == 0 and bars_ok, wrong == 0, near, answered, -round(sharp, 4), -rmse)
                                 if best is None or key > best[0]:
                                     best = (key, {"score_threshold": thr, "max_rms_px": rms,
                                                   "min_inlier_fraction": frac, "min_keypoints": kmin,
                                                   "max_range_m": rmax, "range_sigma_10m": a10,
-                                                  "range_yaw_10m_deg": y10, "cov_scale": scale},
-                                            {"dev_answered": answered, "dev_confident_wrong": wrong,
+                                                  "range_yaw_10m_deg": y10, "cov_scale": scale,
+                                                  "yaw_cov_scale": yaw_scale},
+                                            {"dev_answered": answered, "dev_answered_near": near,
+                                             "dev_confident_wrong": wrong,
                                              "dev_pos_rmse_m": rmse, "dev_coverage_1sigma": cov1,
                                              "dev_coverage_2sigma": cov2, "dev_within_bars": bool(bars_ok)})
     return None if best is None else (best[1], best[2])
