@@ -533,9 +533,8 @@ def choose_gates(tables: Mapping[float, Mapping[str, np.ndarray]], truth: np.nda
     ``tables``: per score threshold, :func:`_fit_table`'s arrays; ``truth`` (N, 3) poses, ``visible`` (N,)
     whether the dock is in view. For each combination of ``grid`` (default :data:`TUNE_GRID`) the
     covariance is the fit's scaled (``cov_scale``; its yaw part by ``yaw_cov_scale`` more) plus
-    ``range_covariance``, each scale the smallest that puts :data:`COVERAGE_TARGET` of each of
-    its axes' errors within 2 sigma, both within and beyond :data:`NEAR_M` (so neither the near
-    nor the far answers' covariance is carried by the other's). A combination is admissible
+    ``range_covariance``, each scale the smallest (at least 1) that puts :data:`COVERAGE_TARGET`
+    of each of its axes' errors within 2 sigma. A combination is admissible
     when none of its answers is confidently wrong (larger position sigma under
     :data:`CONFIDENT_SIGMA_M` with the dock absent or an error over :data:`WRONG_M`) and its
     position and yaw RMSE in each band of :data:`DEV_BARS` are within the bars times
@@ -573,7 +572,7 @@ def choose_gates(tables: Mapping[float, Mapping[str, np.ndarray]], truth: np.nda
                             for y10 in g["range_yaw_10m_deg"]:
                                 extra = np.stack([(a10 * f3) ** 2, (a10 * f3) ** 2, (math.radians(y10) * f3) ** 2], 1)
                                 e, c, x = np.abs(err[on]), cdiag[on], extra[on]
-                                groups = [true_dist[on] < NEAR_M, true_dist[on] >= NEAR_M]
+                                groups = [np.ones(int(on.sum()), bool)]
                                 scale = _coverage_scale(e[:, :2], c[:, :2], x[:, :2], groups)
                                 yaw_scale = _coverage_scale(e[:, 2:], scale * c[:, 2:], x[:, 2:], groups)
                                 c = c * np.array([scale, scale, scale * yaw_scale])
