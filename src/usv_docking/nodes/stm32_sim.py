@@ -61,7 +61,7 @@ class Stm32SimNode:
         for name, fn in (("unplug", self.sim.unplug), ("replug", self.sim.replug), ("reboot", self.sim.reboot)):
             rospy.Service("~" + name, Trigger, self._service(name, fn))
         rospy.on_shutdown(self.sim.stop)
-        rospy.Timer(rospy.Duration(1.0 / rate), lambda _e: self.publish(*self.sim.applied_pwm))
+        rospy.Timer(rospy.Duration(1.0 / rate), lambda _e: self.publish(*self.sim.applied_pwm), reset=True)
         rospy.loginfo("stm32_sim: simulated STM32 on %s -> %s", path, self.sim.slave_name)
 
     def _service(self, name, fn):
