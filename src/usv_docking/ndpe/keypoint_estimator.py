@@ -629,7 +629,9 @@ def calibrate(ckpt: Dict[str, Any], dev: Mapping[str, np.ndarray], limit: Option
     chosen = choose_gates(tables, np.asarray(dev["pose"][:n], float), visible, table=table)
     ck = dict(ckpt)
     ck["pnp"] = dict(ckpt["pnp"])
-    ck["metrics"] = dict(ckpt.get("metrics") or {}, dev_frames=int(n), dev_dock_frames=int(visible.sum()))
+    # The dev figures are this tuning's, none left from an earlier one.
+    kept = {k: v for k, v in (ckpt.get("metrics") or {}).items() if not str(k).startswith("dev_")}
+    ck["metrics"] = dict(kept, dev_frames=int(n), dev_dock_frames=int(visible.sum()))
     if chosen is not None:
         ck["pnp"].update(chosen[0])
         ck["metrics"].update(chosen[1])
