@@ -165,7 +165,9 @@ class DockingLaunchTest(unittest.TestCase):
         # No goal after an abort: the controller's goal goes stale (goal_timeout 1 s) -> neutral.
         hit = self.wait_for(lambda: self.applied_after(t0, neutral), 5.0)
         self.assertIsNotNone(hit, "thrust went on after /pbvs/abort")
-        time.sleep(0.5)
+        # A small effort inside the ESC deadband is also a neutral PWM: the hold is judged from
+        # when the last goal is surely stale (goal_timeout 1 s of sim time, 2x real time here).
+        time.sleep(max(0.5, 1.5 - (time.monotonic() - t0)))
         t1 = time.monotonic()
         time.sleep(2.0)
         held = self.applied_between(t1, time.monotonic())
