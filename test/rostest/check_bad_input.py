@@ -178,16 +178,17 @@ class BadInputDockingTest(unittest.TestCase):
         reasons = sorted(set(r for _, r, _ in KINDS))
         refused = {r: delta(base_diag, burst_diag, r) for r in reasons}
         # An injected estimate is a copy of the latest real one, stamp included: when a newer real
-        # one got there first it is refused as out of order before its covariance is looked at.
-        out_of_order = (int(burst_diag.get("rejected out_of_order", 0))
-                        - int(base_diag.get("rejected out_of_order", 0)))
+        # one got there first, or the stamp is judged against a clock that moved, it is refused on
+        # its timing (out_of_order, future, too_old) before its covariance is looked at.
+        out_of_order = sum(int(burst_diag.get("rejected " + k, 0)) - int(base_diag.get("rejected " + k, 0))
+                           for k in ("out_of_order", "future", "too_old"))
         rate_hz = float(rospy.get_param("/pbvs/node/rate_hz", 10.0))
         during_pose = [c for c in commands if t_pose0 <= c[0] <= t_pose1 + 0.5]
         result = {
             "estimates_injected": sum(sent.values()),
             "injected_by_reason": sent,
             "refused_by_reason": refused,
-            "refused_out_of_order_during_burst": out_of_order,
+            "refused_on_timing_during_burst": out_of_order,
             "ignored_during_burst": int(burst_diag["ignored"]) - int(base_diag["ignored"]),
             "estimate_burst_s": round(t_burst1 - t_burst0, 2),
             "goals_during_estimate_burst": count(t_burst0, t_burst1),
@@ -228,7 +229,7 @@ class BadInputDockingTest(unittest.TestCase):
         self.assertIn(phase_after_burst, (DockingState.PHASE_APPROACH, DockingState.PHASE_ALIGN,
                                           DockingState.PHASE_FINAL), result)
         self.assertEqual(result["ignored_during_burst"], 0, "the belief was frozen during the burst: %s" % result)
-        # Every injected estimate refused, each under its own reason or (a few) as out of order.
+        # Every injected estimate refused, each under its own reason or (a few) on its timing.
         for r in reasons:
             self.assertLessEqual(refused[r], sent.get(r, 0), result)
         self.assertGreaterEqual(sum(refused.values()) + out_of_order, sum(sent.values()), result)
