@@ -38,6 +38,11 @@ thrusters:
   pwm_max: 1900.0                # [us] estimate: standard ESC full-forward pulse
   max_thrust_forward: 25.0       # [N] estimate: 8-cm three-bladed prop, 300KV direct drive, capped by the 6S ESC current
   reverse_ratio: 0.7             # [-] estimate: props are pitched for forward thrust; reverse ~0.6-0.8x
+  # Thrust over the PWM offset beyond the deadband, x in [0, 1]: T_max ((1 - e) x + e x^2)
+  # (ArduPilot MOT_THST_EXPO). e = 1 is a fixed-pitch prop on an ESC whose RPM is linear in
+  # PWM (thrust ~ RPM^2); ArduPilot's multicopter default is 0.65. Measure yours with the bollard
+  # test (docs/commissioning.md).
+  thrust_expo: 0.0               # [-] estimate: linear, the paper's mixer model (the simulator docking was tuned on)
   time_constant: 0.15            # [s] estimate: ESC + motor spin-up of a small direct-drive thruster
 
 integration:

@@ -87,6 +87,8 @@ def test_unknown_key_is_rejected_with_a_suggestion(boat):
     ("camera", "distortion", [0.0, 0.0], r"camera\.distortion: expected a list of 4"),
     ("contact", "enabled", "yes", r"contact\.enabled: expected true or false"),
     ("thrusters", "pwm_neutral", 1950.0, r"need pwm_min < pwm_neutral < pwm_max"),
+    ("thrusters", "thrust_expo", 1.2, r"thrusters\.thrust_expo: 1\.2 \[-\] must be <= 1"),
+    ("thrusters", "thrust_expo", -0.1, r"thrusters\.thrust_expo: -0\.1 \[-\] must be >= 0"),
     ("vio", "schedule", [{"kind": "glitch", "time": 1.0}], r"schedule\[0\]\.kind: must be one of"),
     ("vio", "schedule", [{"kind": "nan", "time": 1.0}], r"schedule\[0\]\.duration: missing key"),
     ("vio", "schedule", [{"kind": "jump", "time": 1.0, "dz": 1.0}], r"schedule\[0\]: unknown key"),
@@ -118,6 +120,26 @@ def test_files_that_cannot_be_read_raise_the_package_error(tmp_path):
     listy.write_text("- 1\n- 2\n")
     with pytest.raises(SimConfigError, match="mapping at the top level"):
         C.load_world_config(str(listy))
+
+
+def test_shipped_thrust_curve_is_linear(boat):
+    # The simulator docking was tuned on is linear in PWM; a curve comes from a plant variation.
+    assert C.boat_config_from_dict(boat).thrusters.thrust_expo == 0.0
+    del boat["thrusters"]["thrust_expo"]
+    with pytest.raises(SimConfigError, match=r"thrusters\.thrust_expo: missing key \[-\]"):
+        C.boat_config_from_dict(boat)
+
+
+def test_config_to_dict_round_trips_and_check_parameter_validates_like_the_loader():
+    b = C.load_boat_config()
+    w = C.load_world_config()
+    assert C.boat_config_from_dict(C.config_to_dict(b)) == b
+    assert C.world_config_from_dict(C.config_to_dict(w)) == w
+    assert C.check_parameter(C.ThrusterParams, "thrust_expo", 1, "x") == 1.0
+    with pytest.raises(SimConfigError, match=r"here: 2\.0 \[-\] must be <= 1"):
+        C.check_parameter(C.ThrusterParams, "thrust_expo", 2.0, "here")
+    with pytest.raises(SimConfigError, match="no parameter"):
+        C.check_parameter(C.ThrusterParams, "expo", 0.5, "here")
 
 
 def test_valid_schedule_is_kept(boat):

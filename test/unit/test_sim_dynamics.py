@@ -55,6 +55,32 @@ def test_thrust_map_neutral_deadband_saturation_and_weaker_reverse():
         pwm_to_thrust(float("nan"), TP)
 
 
+@pytest.mark.parametrize("expo", [0.0, 0.3, 0.65, 1.0])
+def test_thrust_curve_follows_the_expo_convention_ahead_and_astern(expo):
+    p = dataclasses.replace(TP, thrust_expo=expo)
+    fwd_span = TP.pwm_max - TP.pwm_neutral - TP.pwm_deadband
+    rev_span = TP.pwm_neutral - TP.pwm_deadband - TP.pwm_min
+    for x in (0.1, 0.25, 0.5, 0.8, 1.0):
+        want = TP.max_thrust_forward * ((1.0 - expo) * x + expo * x * x)
+        assert pwm_to_thrust(TP.pwm_neutral + TP.pwm_deadband + x * fwd_span, p) == pytest.approx(want)
+        got = pwm_to_thrust(TP.pwm_neutral - TP.pwm_deadband - x * rev_span, p)
+        assert got == pytest.approx(-TP.reverse_ratio * want)
+    # The ends and the deadband do not move with the curve; the map stays monotonic.
+    assert pwm_to_thrust(TP.pwm_max, p) == pytest.approx(TP.max_thrust_forward)
+    assert pwm_to_thrust(TP.pwm_neutral + TP.pwm_deadband, p) == 0.0
+    values = [pwm_to_thrust(q, p) for q in range(1000, 2001, 10)]
+    assert values == sorted(values)
+
+
+def test_quadratic_thrust_curve_is_weaker_at_part_pwm_than_linear():
+    quad = dataclasses.replace(TP, thrust_expo=1.0)
+    for pwm in (1600.0, 1700.0, 1800.0, 1400.0, 1300.0):
+        assert 0.0 < abs(pwm_to_thrust(pwm, quad)) < abs(pwm_to_thrust(pwm, TP))
+    # Thrust proportional to the PWM offset (beyond the deadband) squared.
+    a, b = pwm_to_thrust(1525.0 + 93.75, quad), pwm_to_thrust(1525.0 + 187.5, quad)
+    assert b == pytest.approx(4.0 * a)
+
+
 def test_equal_thrust_drives_a_straight_line():
     s = _run(1700.0, 1700.0, 10.0)
     assert s.x > 3.0

@@ -45,6 +45,8 @@ __all__ = [
     "world_config_from_dict",
     "load_boat_config",
     "load_world_config",
+    "config_to_dict",
+    "check_parameter",
     "parameter_table",
 ]
 
@@ -95,7 +97,14 @@ class HullParams:
 
 @dataclasses.dataclass(frozen=True)
 class ThrusterParams:
-    """Two rear thrusters: geometry, PWM-to-thrust map and response time."""
+    """Two rear thrusters: geometry, PWM-to-thrust map and response time.
+
+    The steady thrust for the normalised PWM offset x in [0, 1] beyond the
+    deadband is ``max_thrust_forward ((1 - e) x + e x^2)`` with ``e =
+    thrust_expo`` (ArduPilot's ``MOT_THST_EXPO`` convention: 0 linear, 1
+    quadratic), astern the same times ``reverse_ratio``
+    (:func:`usv_docking.sim.dynamics.pwm_to_thrust`).
+    """
 
     position_x: float = _param("m", -10.0, 10.0)
     lateral_offset: float = _param("m", 0.0, 10.0, lo_open=True)
@@ -105,6 +114,7 @@ class ThrusterParams:
     pwm_max: float = _param("us", 800.0, 2200.0)
     max_thrust_forward: float = _param("N", 0.0, 1e4, lo_open=True)
     reverse_ratio: float = _param("-", 0.0, 1.0, lo_open=True)
+    thrust_expo: float = _param("-", 0.0, 1.0)
     time_constant: float = _param("s", 0.0, 10.0)
 
 
@@ -480,6 +490,35 @@ def load_world_config(path: Optional[str] = None) -> WorldConfig:
     """Load and validate ``sim_world.yaml`` (the shipped one when ``path`` is None)."""
     path = path or default_config_path("sim_world.yaml")
     return world_config_from_dict(read_yaml(path), os.path.basename(path))
+
+
+def config_to_dict(cfg: Any) -> Dict[str, Any]:
+    """A config (or one section) as the YAML's mapping: sections as dicts, tuples as lists.
+
+    ``boat_config_from_dict(config_to_dict(cfg))`` gives ``cfg`` back, validated:
+    how a config built in code (``dataclasses.replace``) is checked like a file.
+    """
+    out: Dict[str, Any] = {}
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(v):
+            out[f.name] = config_to_dict(v)
+        elif isinstance(v, tuple):
+            out[f.name] = [dict(x) if isinstance(x, dict) else x for x in v]
+        else:
+            out[f.name] = v
+    return out
+
+
+def check_parameter(cls: Any, name: str, value: Any, where: str) -> Any:
+    """Validate ``value`` for field ``name`` of section ``cls`` (its type and range) as the loader does.
+
+    Raises :class:`SimConfigError` naming ``where``; returns the value as the loader would store it.
+    """
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    if name not in fields or not fields[name].metadata:
+        raise SimConfigError("%s: %s has no parameter %r" % (where, cls.__name__, name))
+    return _value(value, dict(fields[name].metadata), where)
 
 
 def parameter_table(cls: Any) -> List[Tuple[str, str, Any, Any]]:

@@ -12,7 +12,8 @@ current) and ``nu_r = nu - nu_c``:
 a_v, a_r)`` (added mass), the Coriolis/centripetal matrices include the Munk
 moment ``(a_v - a_u) u_r v_r``, and ``D`` is linear plus quadratic damping per
 axis. Thrust: each rear thruster follows its PWM command through a deadband,
-saturation and a weaker reverse, then a first-order lag; the right thruster
+saturation, a thrust curve from linear to quadratic in PWM (``thrust_expo``)
+and a weaker reverse, then a first-order lag; the right thruster
 sits at ``y = -lateral_offset``, so more right thrust yaws the boat left
 (positive yaw, REP-103). Wind acts on the above-water hull through drag on the
 apparent wind, with gusts as an Ornstein-Uhlenbeck process. Waves only roll,
@@ -20,8 +21,10 @@ pitch and heave the hull (for the camera), they do not push it.
 
 Integration: classical RK4 in fixed substeps of at most ``max_substep``
 (5 ms: one substep per 200 Hz step); the fastest pole is the thruster lag,
-1/0.15 s ~ 7 1/s (the hull's own are below ~3 1/s), so RK4 at 5 ms
-(|lambda h| ~ 0.03, stability limit 2.8) is far inside its stability region. Contact is resolved after
+1/0.15 s ~ 7 1/s as shipped and 20 1/s at the 0.05 s of the fastest varied
+plant (:mod:`usv_docking.sim.variation`; the hull's own are below ~3 1/s), so
+RK4 at 5 ms (|lambda h| <= 0.1, stability limit 2.8) is far inside its
+stability region. Contact is resolved after
 each substep: the hull rectangle is tested against the dock (separating-axis
 test on oriented rectangles), pushed out along the contact normal and given an
 impulse that removes (restitution aside) the normal approach velocity, so it
@@ -151,20 +154,28 @@ def pwm_to_thrust(pwm: float, p: ThrusterParams) -> float:
     """Steady-state thrust [N] of one thruster for a PWM pulse width [us].
 
     Clipped to [pwm_min, pwm_max] (saturation), zero within ``pwm_neutral ±
-    pwm_deadband``, then linear (the paper's mixer assumes thrust proportional
-    to PWM) up to ``max_thrust_forward`` at ``pwm_max`` and
-    ``reverse_ratio * max_thrust_forward`` at ``pwm_min``.
+    pwm_deadband``; beyond it the PWM offset is normalised to ``x`` in [0, 1]
+    over what is left of the range, and the thrust is ``max_thrust_forward ((1
+    - e) x + e x^2)`` ahead with ``e = thrust_expo`` (ArduPilot's
+    ``MOT_THST_EXPO`` convention: 0 linear, the paper's mixer model; 1 thrust
+    proportional to the offset squared, a fixed-pitch propeller on an ESC
+    whose RPM is linear in PWM), ``reverse_ratio`` times that astern.
     """
     if not math.isfinite(pwm):
         raise ValueError("PWM is not finite: %r" % (pwm,))
     pwm = min(max(pwm, p.pwm_min), p.pwm_max)
     d = pwm - p.pwm_neutral
+    # x ((1 - e) + e x), in this order so that e = 0 gives the linear map's floating-point
+    # values (T_max offset / span) bit for bit.
+    e = p.thrust_expo
     if d > p.pwm_deadband:
         span = p.pwm_max - p.pwm_neutral - p.pwm_deadband
-        return p.max_thrust_forward * (d - p.pwm_deadband) / span
+        x = (d - p.pwm_deadband) / span
+        return p.max_thrust_forward * (d - p.pwm_deadband) / span * ((1.0 - e) + e * x)
     if d < -p.pwm_deadband:
         span = p.pwm_neutral - p.pwm_deadband - p.pwm_min
-        return p.reverse_ratio * p.max_thrust_forward * (d + p.pwm_deadband) / span
+        x = -(d + p.pwm_deadband) / span
+        return p.reverse_ratio * p.max_thrust_forward * (d + p.pwm_deadband) / span * ((1.0 - e) + e * x)
     return 0.0
 
 
