@@ -61,6 +61,7 @@ beta: 0.6                    # [rad/s] half the yaw rate at full differential ef
 surge_quadratic: 0.0          # [s/m] thrust curve: the mixer feeds v (1 + this |v|) to the surge equation (0 .. 10); quadratic over linear drag, 0: the paper's linear model
 yaw_quadratic: 0.0            # [s/rad] thrust curve: the same for omega in the yaw equation (0 .. 10); 0: linear
 reverse_ratio: 1.0            # [-] thrust curve: reverse over forward thrust at the same PWM offset (0.1 .. 2); reverse thrust is divided by it, 1: symmetric
+thrust_expo: 0.0              # [-] thrust curve: the thrusters' thrust over PWM offset x is (1 - e) x + e x^2 (0 .. 1, ArduPilot MOT_THST_EXPO); the mixer inverts it. 0: linear, as the simulator's thrusters; measure the boat's with the bollard test (docs/commissioning.md)
 saturation_policy: "preserve_yaw"  # [-] preserve_yaw (cut surge, keep turning), scale (keep curvature) or clip
 
 # --- PWM to the ESCs, CLIP range (live) ---------------------------------------------

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -14,8 +15,10 @@ from usv_docking.control.mixer import (
     Mixer,
     MixerConfig,
     effort_to_pwm,
+    pwm_fraction_to_thrust,
     pwm_to_effort,
     saturate_efforts,
+    thrust_to_pwm_fraction,
     thrust_to_velocity,
     velocity_to_thrust,
 )
@@ -216,3 +219,92 @@ def test_saturation_respects_the_weaker_astern_thrust(policy):
 def test_bad_thrust_curve_rejected(bad):
     with pytest.raises(ControlConfigError):
         _curve_mixer(**bad)
+
+
+# -- the thrusters' curve (thrust_expo) ------------------------------------------------------
+
+def test_expo_zero_leaves_the_mixer_as_it_was():
+    # PWM the mixer gave before thrust_expo existed (the shipped controller.yaml mixer, and one with the
+    # identified curve), recorded from that code: expo 0 must not move a single microsecond.
+    shipped = Mixer(MixerConfig(alpha=1.1, beta=0.6, pwm_deadband=25, thrust_expo=0.0))
+    for demand, pwm in [((0.0, 0.0), (1500, 1500)), ((0.05, 0.0), (1534, 1534)), ((0.3, 0.1), (1545, 1607)),
+                        ((-0.1, 0.0), (1458, 1458)), ((0.5, -0.4), (1735, 1435)), ((1.5, 0.3), (1687, 1874)),
+                        ((0.02, 0.01), (1525, 1532)), ((-0.3, 0.5), (1268, 1630))]:
+        out = shipped.mix(*demand)
+        assert (out.pwm_left, out.pwm_right) == pwm, demand
+    curved = Mixer(MixerConfig(alpha=1.1, beta=0.6, pwm_deadband=25, surge_quadratic=1.4, yaw_quadratic=2.0,
+                               reverse_ratio=0.7))
+    for demand, pwm in [((0.05, 0.0), (1534, 1534)), ((0.3, 0.1), (1560, 1635)), ((-0.1, 0.0), (1447, 1447)),
+                        ((0.5, -0.4), (1895, 1361)), ((1.5, 0.3), (1600, 1900)), ((0.02, 0.01), (1525, 1532)),
+                        ((-0.3, 0.5), (1100, 1888))]:
+        out = curved.mix(*demand)
+        assert (out.pwm_left, out.pwm_right) == pwm, demand
+    direct = Mixer(MixerConfig(alpha=1.1, beta=0.6, pwm_deadband=25, reverse_ratio=0.7))
+    for efforts, pwm in [((0.01, -0.01), (1529, 1471)), ((0.5, -0.5), (1713, 1287)), ((1.2, 0.3), (1900, 1563)),
+                         ((-0.9, 0.2), (1137, 1600))]:
+        out = direct.from_efforts(*efforts)
+        assert (out.pwm_left, out.pwm_right) == pwm, efforts
+
+
+@pytest.mark.parametrize("expo", [0.0, 0.5, 1.0])
+def test_matching_expo_makes_the_plants_thrust_linear_in_effort(expo):
+    # The simulator's thrusters with this curve, and a mixer told the same curve: the steady thrust the
+    # plant gives for an effort is that fraction of full thrust (ahead) or of full astern thrust.
+    from usv_docking.sim.config import load_boat_config
+    from usv_docking.sim.dynamics import pwm_to_thrust
+
+    tp = dataclasses.replace(load_boat_config().thrusters, thrust_expo=expo)
+    cfg = MixerConfig(ALPHA, BETA, pwm_deadband=int(tp.pwm_deadband), reverse_ratio=tp.reverse_ratio,
+                      thrust_expo=expo)
+    # Within 1 % of the effort from 0.2 up, and within 1 % of full thrust everywhere: below that the
+    # integer microsecond (1/375 of the span) is what is left.
+    for k in range(1, 101):
+        effort = k / 100.0
+        for sign, full in ((1.0, tp.max_thrust_forward), (-1.0, -tp.reverse_ratio * tp.max_thrust_forward)):
+            fraction = pwm_to_thrust(effort_to_pwm(sign * effort, cfg), tp) / full
+            assert abs(fraction - effort) < 0.01, (sign, effort)
+            if effort >= 0.2:
+                assert fraction == pytest.approx(effort, rel=0.01), (sign, effort)
+
+
+def test_an_unmatched_quadratic_plant_is_far_from_linear():
+    # The same check against a mixer that assumes linear thrusters: half effort gives a quarter thrust.
+    from usv_docking.sim.config import load_boat_config
+    from usv_docking.sim.dynamics import pwm_to_thrust
+
+    tp = dataclasses.replace(load_boat_config().thrusters, thrust_expo=1.0)
+    cfg = MixerConfig(ALPHA, BETA, pwm_deadband=int(tp.pwm_deadband), reverse_ratio=tp.reverse_ratio)
+    assert pwm_to_thrust(effort_to_pwm(0.5, cfg), tp) / tp.max_thrust_forward == pytest.approx(0.25, abs=0.01)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0.0, 1.0), st.floats(0.0, 1.0))
+def test_expo_inverse_inverts_the_curve(f, expo):
+    x = thrust_to_pwm_fraction(f, expo)
+    assert 0.0 <= x <= 1.0
+    assert pwm_fraction_to_thrust(x, expo) == pytest.approx(f, abs=1e-12)
+    # ArduPilot's written form of the inverse gives the same x (where it does not cancel badly).
+    if expo > 1e-3:
+        ap = ((expo - 1.0) + math.sqrt((1.0 - expo) ** 2 + 4.0 * expo * f)) / (2.0 * expo)
+        assert x == pytest.approx(ap, abs=1e-9)
+
+
+def test_expo_bends_effort_to_pwm_and_back():
+    quad = MixerConfig(ALPHA, BETA, pwm_deadband=25, thrust_expo=1.0)
+    # A quarter of full thrust on a quadratic thruster needs half the PWM span: 25 + 0.5 * 375.
+    assert effort_to_pwm(0.25, quad) == 1500 + 25 + 188
+    assert effort_to_pwm(-0.25, quad) == 1500 - 25 - 188
+    assert effort_to_pwm(1.0, quad) == 1900 and effort_to_pwm(0.0, quad) == 1500
+    assert pwm_to_effort(1525 + 187.5, quad) == pytest.approx(0.25)
+    assert pwm_to_effort(1500 - 25 - 187.5, quad) == pytest.approx(-0.25)
+    # More curve, more PWM for the same small effort; efforts stay monotonic in PWM.
+    pwms = [effort_to_pwm(0.2, MixerConfig(ALPHA, BETA, thrust_expo=e)) for e in (0.0, 0.3, 0.6, 1.0)]
+    assert pwms == sorted(pwms) and pwms[0] < pwms[-1]
+    ladder = [effort_to_pwm(k / 50.0, quad) for k in range(-50, 51)]
+    assert ladder == sorted(ladder)
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5, float("nan")])
+def test_bad_expo_rejected(bad):
+    with pytest.raises(ControlConfigError, match="thrust_expo"):
+        MixerConfig(ALPHA, BETA, thrust_expo=bad)

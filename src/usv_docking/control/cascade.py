@@ -173,6 +173,8 @@ CONTROLLER_PARAMS.update({
                         "yaw equation (0: linear)"),
     "reverse_ratio": _f(1.0, 0.1, 2.0, "-", "thrust curve: reverse over forward thrust at the same PWM offset; "
                         "reverse thrust is divided by it (1: symmetric)"),
+    "thrust_expo": _f(0.0, 0.0, 1.0, "-", "thrust curve: the thrusters' thrust over PWM offset is (1 - e) x + e x^2 "
+                      "(ArduPilot MOT_THST_EXPO); the mixer inverts it (0: linear in PWM, 1: quadratic)"),
     "pwm_neutral": _i(1500, 800, 2200, "us", "ESC pulse width for no thrust"),
     "pwm_forward_span": _i(400, 1, 1000, "us", "pulse width added at full forward effort"),
     "pwm_reverse_span": _i(400, 1, 1000, "us", "pulse width removed at full reverse effort"),
@@ -249,6 +251,7 @@ class ControllerConfig:
     surge_quadratic: float
     yaw_quadratic: float
     reverse_ratio: float
+    thrust_expo: float
     pwm_neutral: int
     pwm_forward_span: int
     pwm_reverse_span: int
@@ -301,7 +304,8 @@ class ControllerConfig:
                            pwm_forward_span=self.pwm_forward_span, pwm_reverse_span=self.pwm_reverse_span,
                            pwm_min=self.pwm_min, pwm_max=self.pwm_max, saturation=self.saturation_policy,
                            pwm_deadband=self.pwm_deadband, surge_quadratic=self.surge_quadratic,
-                           yaw_quadratic=self.yaw_quadratic, reverse_ratio=self.reverse_ratio)
+                           yaw_quadratic=self.yaw_quadratic, reverse_ratio=self.reverse_ratio,
+                           thrust_expo=self.thrust_expo)
 
 
 # -- inputs and outputs ----------------------------------------------------------

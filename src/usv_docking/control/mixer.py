@@ -53,6 +53,24 @@ real hull; ``identify BAG`` measures every term from a MANUAL step test):
   thrusts T then are fractions of the *forward* full thrust, so T lies in
   [-reverse_ratio, 1]; saturation works in that range and a reverse thrust is
   divided by the ratio on its way to an effort. 1: symmetric thrusters.
+* ``thrust_expo`` e [-] in [0, 1]: the thrusters' own curve, thrust over PWM
+  offset (ArduPilot's ``MOT_THST_EXPO`` convention). A thruster whose thrust
+  at the PWM fraction x (of the span beyond the deadband) is ``(1 - e) x +
+  e x^2`` of full thrust is linearised by commanding, for a wanted thrust
+  fraction f, ``x = ((e - 1) + sqrt((1 - e)^2 + 4 e |f|)) / (2 e)`` (sign
+  kept; computed as ``2 |f| / ((1 - e) + sqrt(...))``, the same value without
+  cancellation for small e). 0: thrust linear in PWM (no change); 1: thrust
+  proportional to the offset squared (x = sqrt(f)). The bollard test of
+  docs/commissioning.md measures it (:func:`usv_docking.control.identify.fit_thrust_expo`).
+
+The order, demand to pulse: (u_v, u_omega) -> quadratic bends (speed and yaw
+rate -> the thrust they need) -> the paper's equations (thrusts in units of the
+forward full thrust) -> saturation in [-reverse_ratio, 1] -> a reverse thrust
+divided by reverse_ratio (thrust -> effort: the fraction of full thrust in its
+own direction, in [-1, 1]) -> thrust_expo (effort -> PWM fraction x) -> deadband
+and span (``neutral +- (pwm_deadband + x (span - pwm_deadband))``) -> CLIP. So
+an effort is always a thrust fraction: with the expo matching the thrusters,
+thrust is linear in effort; every term before the expo is unchanged by it.
 """
 
 from __future__ import annotations
@@ -73,6 +91,8 @@ __all__ = [
     "thrust_to_velocity",
     "saturate_efforts",
     "linearise",
+    "thrust_to_pwm_fraction",
+    "pwm_fraction_to_thrust",
     "effort_to_pwm",
     "pwm_to_effort",
 ]
@@ -146,6 +166,26 @@ def linearise(rate: float, quadratic: float) -> float:
     return rate * (1.0 + quadratic * abs(rate))
 
 
+def thrust_to_pwm_fraction(thrust: float, expo: float) -> float:
+    """PWM fraction x in [0, 1] that gives the thrust fraction ``thrust`` in [0, 1] on a curve with ``expo``.
+
+    The inverse of :func:`pwm_fraction_to_thrust` (module docstring; ArduPilot's
+    ``apply_thrust_curve_and_volt_scaling`` without the voltage term). ``thrust``
+    is clipped to [0, 1].
+    """
+    f = _clamp(thrust, 0.0, 1.0)
+    if expo == 0.0 or f == 0.0:
+        return f
+    a = 1.0 - expo
+    return _clamp(2.0 * f / (a + math.sqrt(a * a + 4.0 * expo * f)), 0.0, 1.0)
+
+
+def pwm_fraction_to_thrust(x: float, expo: float) -> float:
+    """Thrust fraction ``(1 - expo) x + expo x^2`` for the PWM fraction ``x`` in [0, 1] (clipped)."""
+    x = _clamp(x, 0.0, 1.0)
+    return x * ((1.0 - expo) + expo * x)
+
+
 @dataclass(frozen=True)
 class MixerConfig:
     """Mixer coefficients and the ESC's PWM range.
@@ -163,6 +203,8 @@ class MixerConfig:
         surge_quadratic: thrust curve's surge bend q_v [s/m] (module docstring); 0: linear.
         yaw_quadratic: thrust curve's yaw bend q_w [s/rad]; 0: linear.
         reverse_ratio: reverse over forward thrust at the same PWM offset [-]; 1: symmetric.
+        thrust_expo: the thrusters' curve, thrust over PWM offset [-] in [0, 1] (module docstring);
+            the mixer inverts it. 0: thrust linear in PWM.
     """
 
     alpha: float
@@ -177,6 +219,7 @@ class MixerConfig:
     surge_quadratic: float = 0.0
     yaw_quadratic: float = 0.0
     reverse_ratio: float = 1.0
+    thrust_expo: float = 0.0
 
     def __post_init__(self) -> None:
         _check_coefficients(self.alpha, self.beta)
@@ -186,6 +229,8 @@ class MixerConfig:
                 raise ControlConfigError("%s must be finite and >= 0, got %r" % (name, q))
         if not (math.isfinite(self.reverse_ratio) and self.reverse_ratio > 0.0):
             raise ControlConfigError("reverse_ratio must be finite and > 0, got %r" % (self.reverse_ratio,))
+        if not (math.isfinite(self.thrust_expo) and 0.0 <= self.thrust_expo <= 1.0):
+            raise ControlConfigError("thrust_expo must be in [0, 1], got %r" % (self.thrust_expo,))
         if not self.pwm_min <= self.pwm_neutral <= self.pwm_max:
             raise ControlConfigError("need pwm_min <= pwm_neutral <= pwm_max, got %r <= %r <= %r"
                                      % (self.pwm_min, self.pwm_neutral, self.pwm_max))
@@ -203,23 +248,25 @@ class MixerConfig:
 
 
 def effort_to_pwm(effort: float, config: MixerConfig) -> int:
-    """Effort in [-1, 1] -> pulse width [us], rounded half away from neutral, then CLIPped.
+    """Effort (thrust fraction) in [-1, 1] -> pulse width [us], rounded half away from neutral, then CLIPped.
 
-    Efforts outside [-1, 1] are clipped first; NaN raises :class:`ControlInputError`.
+    Through the thrust curve (``thrust_expo``) and the deadband compensation; efforts outside
+    [-1, 1] are clipped first; NaN raises :class:`ControlInputError`.
     """
     if not math.isfinite(effort):
         raise ControlInputError("effort is not finite: %r" % (effort,))
     e = _clamp(effort, -1.0, 1.0)
     span = config.pwm_forward_span if e >= 0.0 else config.pwm_reverse_span
     db = config.pwm_deadband
-    offset = math.copysign(db + abs(e) * (span - db), e) if e != 0.0 else 0.0
+    x = thrust_to_pwm_fraction(abs(e), config.thrust_expo)
+    offset = math.copysign(db + x * (span - db), e) if e != 0.0 else 0.0
     # Round half away from zero: symmetric for +e and -e (round() would be banker's).
     pwm = config.pwm_neutral + int(math.copysign(math.floor(abs(offset) + 0.5), offset))
     return int(_clamp(pwm, config.pwm_min, config.pwm_max))
 
 
 def pwm_to_effort(pwm: float, config: MixerConfig) -> float:
-    """Pulse width [us] -> effort in [-1, 1] (inverse of :func:`effort_to_pwm` up to rounding)."""
+    """Pulse width [us] -> effort in [-1, 1] (inverse of :func:`effort_to_pwm` up to rounding, thrust curve included)."""
     if not math.isfinite(pwm):
         raise ControlInputError("pwm is not finite: %r" % (pwm,))
     offset = pwm - config.pwm_neutral
@@ -227,8 +274,8 @@ def pwm_to_effort(pwm: float, config: MixerConfig) -> float:
     db = config.pwm_deadband
     if abs(offset) <= db:
         return 0.0
-    e = math.copysign((abs(offset) - db) / (span - db), offset)
-    return _clamp(e, -1.0, 1.0)
+    x = (abs(offset) - db) / (span - db)
+    return math.copysign(pwm_fraction_to_thrust(x, config.thrust_expo), offset)
 
 
 @dataclass(frozen=True)
@@ -265,7 +312,8 @@ class Mixer:
 
         Through the thrust curve (module docstring): the demands are bent by the quadratic
         terms, the paper's equations give thrusts in [-reverse_ratio, 1] after saturation,
-        and a reverse thrust becomes the effort that gives it.
+        a reverse thrust becomes the effort that gives it, and ``thrust_expo`` turns each
+        effort into the PWM that gives that thrust fraction.
         """
         c = self.config
         if not (math.isfinite(u_v) and math.isfinite(u_omega)):
