@@ -4,6 +4,8 @@ Stands in for the NDPE to separate perception from control in the closed-loop
 trials: the true dock pose relative to the boat, plus Gaussian noise whose
 position sigma grows with distance, expressed in the (drifting) VIO world
 frame exactly as ndpe_node does: W_T_D^ = W_T_B(stamp) * dT^. Simulator only.
+The noise model and field of view are :class:`usv_docking.loop.estimates.OracleModel`,
+which the closed-loop library (``make bench-loop``) runs too.
 
 With ``~mode: open_loop`` it is instead the baseline the paper argues visual
 servoing beats: the dock pose is remembered once in the VIO frame, carrying the
@@ -21,7 +23,8 @@ Publishes
     ``~estimate`` (usv_docking/DockPoseEstimate), ``model_id`` "oracle".
 Parameters
     ``~rate`` (Hz, 10), ``~sigma_position`` (m, 0.03), ``~sigma_position_per_m``
-    (m per m of distance, 0.01), ``~sigma_yaw`` (rad, 0.02), ``~seed`` (int, 0),
+    (m per m of distance, 0.01), ``~sigma_yaw`` (rad, 0.02), ``~fov_deg`` (deg, 0: sees all
+    around), ``~max_range`` (m, 0: any distance), ``~seed`` (int, 0),
     ``~mode`` (oracle | open_loop), ``~excursion`` (m, 60), ``~boat_config``
     (the simulator's boat YAML, for its VIO drift rates),
     ``~world_frame``, ``~base_frame`` (frames.yaml).
@@ -39,6 +42,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 
 from usv_docking.geometry import GeometryError, Pose2D, pose2d_from_pose_msg, relative_pose, transform3d_from_pose_msg
+from usv_docking.loop.estimates import OracleModel
 from usv_docking.msg import DockPoseEstimate
 from usv_docking.nodes.common import TF_ERRORS, ConfigError, param, run_node
 from usv_docking.sim.config import load_boat_config
@@ -48,9 +52,13 @@ class OracleNode:
     def __init__(self):
         self.world_frame = param("world_frame", "camera_odom_frame", str)
         self.base_frame = param("base_frame", "base_link", str)
-        self.s_pos = param("sigma_position", 0.03, float)
-        self.s_per_m = param("sigma_position_per_m", 0.01, float)
-        self.s_yaw = param("sigma_yaw", 0.02, float)
+        fov, max_range = param("fov_deg", 0.0, float), param("max_range", 0.0, float)
+        try:
+            self.model = OracleModel(param("sigma_position", 0.03, float), param("sigma_position_per_m", 0.01, float),
+                                     param("sigma_yaw", 0.02, float), param("rate", 10.0, float),
+                                     fov if fov > 0.0 else None, max_range if max_range > 0.0 else None)
+        except ValueError as e:
+            raise ConfigError("oracle: %s" % e) from e
         self.rng = np.random.RandomState(param("seed", 0, int))
         self.mode = param("mode", "oracle", str)
         if self.mode not in ("oracle", "open_loop"):
@@ -70,7 +78,7 @@ class OracleNode:
         self.pub = rospy.Publisher("~estimate", DockPoseEstimate, queue_size=10)
         rospy.Subscriber("sim/ground_truth/odom", Odometry, self.on_truth, queue_size=5)
         rospy.Subscriber("sim/ground_truth/dock", PoseStamped, self.on_dock, queue_size=1)
-        rospy.Timer(rospy.Duration(1.0 / param("rate", 10.0, float)), self.cycle, reset=True)
+        rospy.Timer(rospy.Duration(1.0 / self.model.rate_hz), self.cycle, reset=True)
 
     def on_truth(self, msg):
         with self.lock:
@@ -107,19 +115,19 @@ class OracleNode:
                               math.degrees(self.remembered.yaw - true_dock.yaw))
             world = self.remembered
             noisy = relative_pose(world_T_base, world)
-            sp = 0.02
+            cov = [0.02 ** 2, 0, 0, 0, 0.02 ** 2, 0, 0, 0, self.model.sigma_yaw ** 2]
         else:
-            sp = self.s_pos + self.s_per_m * rel.distance()
-            noisy = Pose2D.make(rel.x + self.rng.normal(0, sp), rel.y + self.rng.normal(0, sp),
-                                rel.yaw + self.rng.normal(0, self.s_yaw))
-            world = world_T_base.compose(noisy)
+            est = self.model.observe(self.rng, stamp.to_sec(), rel, world_T_base)
+            if est is None:  # out of the field of view or range
+                return
+            noisy, world, cov = est.relative, est.world, list(est.covariance)
         m = DockPoseEstimate()
         m.header.stamp = stamp
         m.header.frame_id = self.world_frame
         m.base_frame = self.base_frame
         m.relative.x, m.relative.y, m.relative.theta = noisy
         m.world.x, m.world.y, m.world.theta = world
-        m.covariance = [sp * sp, 0, 0, 0, sp * sp, 0, 0, 0, self.s_yaw ** 2]
+        m.covariance = cov
         m.latency = max(0.0, (rospy.Time.now() - stamp).to_sec())
         m.model_id = self.mode
         self.pub.publish(m)

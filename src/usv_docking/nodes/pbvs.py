@@ -72,8 +72,9 @@ from usv_docking.geometry import (
 )
 from usv_docking.msg import DockingState, DockPoseEstimate
 from usv_docking.nodes.common import TF_ERRORS, guarded, param, run_node
-from usv_docking.pbvs.dock_filter import REJECT_REASONS, DockFilter, estimate_from_msg
-from usv_docking.pbvs.supervisor import PHASE_NAMES, DockingSupervisor, load_pbvs_config, sync_filter
+from usv_docking.pbvs.core import PbvsCore
+from usv_docking.pbvs.dock_filter import REJECT_REASONS, estimate_from_msg
+from usv_docking.pbvs.supervisor import PHASE_NAMES, load_pbvs_config
 from usv_docking.viz.markers import MarkerScene, build_markers, estimate_view, status_text
 
 #: Estimates drawn on ``~markers``: those received in the last this many seconds [s] (at most 30).
@@ -107,8 +108,8 @@ class PbvsNode:
         self.world_frame = param("world_frame", "camera_odom_frame", str)
         self.base_frame = param("base_frame", "base_link", str)
         self.lock = threading.Lock()
-        self.filter = DockFilter(self.cfg.filter)
-        self.supervisor = DockingSupervisor(self.cfg.supervisor, self.cfg.geometry)
+        self.core = PbvsCore(self.cfg)  # the same object the closed-loop library runs (usv_docking.loop)
+        self.filter, self.supervisor = self.core.filter, self.core.supervisor
         self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(10.0))
         self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
         self.tf = tf2_ros.TransformBroadcaster()
@@ -134,7 +135,7 @@ class PbvsNode:
         rospy.Service("~start", Trigger, self.on_start)
         rospy.Service("~abort", Trigger, self.on_abort)
         if self.cfg.node.autostart:
-            self.supervisor.start(rospy.get_time())
+            self.core.start(rospy.get_time())
         # reset=True: a plain rospy.Timer's thread ends (ROSTimeMovedBackwardsException) when the clock goes back.
         self.timer = rospy.Timer(rospy.Duration(1.0 / self.cfg.node.rate_hz),
                                  guarded("pbvs", self.cycle, self.safe_state), reset=True)
@@ -145,7 +146,7 @@ class PbvsNode:
         est = estimate_from_msg(msg)
         with self.lock:
             t = rospy.get_time()
-            r = self.filter.update(t, est)
+            r = self.core.on_estimate(t, est)
         if self.marker_pub.get_num_connections() > 0:  # drawn once, on arrival; nothing kept for nobody
             self.keep(t, est, r)
         # A "reset" (the filter's state went non-finite) is logged by the cycle, from the counter.
@@ -154,14 +155,12 @@ class PbvsNode:
 
     def on_start(self, _req):
         with self.lock:
-            if self.cfg.node.reset_filter_on_start:
-                self.filter.reset()
-            ok = self.supervisor.start(rospy.get_time())
+            ok = self.core.start(rospy.get_time())
         return TriggerResponse(success=bool(ok), message="docking started" if ok else "already docking")
 
     def on_abort(self, _req):
         with self.lock:
-            ok = self.supervisor.abort(rospy.get_time(), "abort requested")
+            ok = self.core.abort(rospy.get_time(), "abort requested")
         return TriggerResponse(success=bool(ok), message="aborted" if ok else "not docking")
 
     def boat_pose(self):
@@ -178,11 +177,7 @@ class PbvsNode:
         t = rospy.get_time()
         world_T_base = self.boat_pose()
         with self.lock:
-            fs = self.filter.state(t)
-            out = self.supervisor.update(t, world_T_base, fs)
-            done = sync_filter(self.supervisor, self.filter, t)
-            if done:
-                fs = self.filter.state(t)
+            out, fs, done = self.core.cycle(t, world_T_base)
             self.last_fs = fs
         for what in done:
             rospy.loginfo("pbvs: %s", what)

@@ -68,6 +68,7 @@ from usv_docking.dock_memory import pose_from_param
 from usv_docking.geometry import Transform3D
 from usv_docking.msg import ContactEvent, ThrustCommand
 from usv_docking.nodes.common import ConfigError, param, run_node
+from usv_docking.sim.conditions import with_wind
 from usv_docking.sim.config import load_boat_config, load_world_config
 from usv_docking.sim.simulation import Simulation
 from usv_docking.sim.world import Scene
@@ -153,9 +154,8 @@ class SimNode:
         boat = load_boat_config(param("boat_config", "") or None)
         world = load_world_config(param("world_config", "") or None)
         wind = param("wind_speed", -1.0, float)
-        if wind >= 0.0:  # a trial's wind, overriding the YAML's mean (gusts scale with it)
-            gust = world.wind.gust_std * (wind / world.wind.mean_speed) if world.wind.mean_speed > 0 else 0.3 * wind
-            world = dataclasses.replace(world, wind=dataclasses.replace(world.wind, mean_speed=wind, gust_std=gust))
+        if wind >= 0.0 and math.isfinite(wind):  # a trial's wind, overriding the YAML's mean (gusts scale with it)
+            world = with_wind(world, wind)
         camera_rate = param("camera_rate", -1.0, float)
         if camera_rate > 0.0 and math.isfinite(camera_rate):  # overriding sim_boat.yaml's camera.rate_hz
             boat = dataclasses.replace(boat, camera=dataclasses.replace(boat.camera, rate_hz=camera_rate))
