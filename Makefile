@@ -22,7 +22,7 @@ PY38 ?= $(firstword $(wildcard $(HOME)/.pyenv/versions/3.8*/bin/python3.8) $(she
 SYS_PATH := /usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 PIP := $(VENV)/bin/pip --disable-pip-version-check -q
 
-.PHONY: all setup links test demo lint clean distclean help bench-sim bench-control bench-logger bench-docking bench-viz bench-identify fuzz firmware bench-firmware
+.PHONY: all setup links test demo lint clean distclean help bench-sim bench-control bench-logger bench-docking bench-loop bench-viz bench-identify fuzz firmware bench-firmware
 
 all: test
 
@@ -107,6 +107,11 @@ bench-viz: setup links
 
 bench-docking: setup links
 	source tools/env.sh && ROS_HOME=$(BUILD)/ros_home python bench/bench_docking.py $(BENCH_ARGS)
+
+# The docking loop as a library (no ROS, faster than real time): dev and heldout start sets, oracle and the
+# NDPE's measured statistics; the library_loop section of bench/results/docking.json.
+bench-loop: setup links
+	source tools/env.sh && python bench/bench_loop.py $(BENCH_ARGS)
 
 # identify on a step test recorded in the simulator against its true values: bench/results/identify.json,
 # docs/img/identify_fit.png; exit 1 when alpha/beta or the thrust curve misses by more than 10 %.
