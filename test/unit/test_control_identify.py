@@ -22,6 +22,7 @@ from usv_docking.control.identify import (  # noqa: E402
     IdentifyError,
     PwmMap,
     fit,
+    fit_thrust_expo,
     main,
     read_bag,
     step_schedule,
@@ -150,3 +151,61 @@ def test_schedule_holds_then_coasts():
     with pytest.raises(IdentifyError):
         step_schedule(((0.2,),))
     assert math.isclose(rows[-1][0], 1.0 + 2 * (3.0 + 2.0))
+
+
+# -- the bollard test: thrust curve from steady pulls -----------------------------------------
+
+def _bollard(expo, t_max=25.0, noise=0.3, seed=0, reverse=False):
+    """Pulls a load cell would read: 1550..1900 us (or 1450..1100) in 50 us steps, five readings each."""
+    rng = np.random.default_rng(seed)
+    pwm = np.repeat(np.arange(1450, 1099, -50) if reverse else np.arange(1550, 1901, 50), 5).astype(float)
+    x = (np.abs(pwm - 1500.0) - 25.0) / 375.0
+    pull = t_max * ((1.0 - expo) * x + expo * x * x) + rng.normal(0.0, noise, x.size)
+    return x, -pull if reverse else pull
+
+
+@pytest.mark.parametrize("expo", [0.0, 0.2, 0.5, 0.65, 0.8, 1.0])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_bollard_fit_recovers_the_thrust_curve_through_noise(expo, seed):
+    x, pull = _bollard(expo, seed=seed)
+    e, t_max, rms = fit_thrust_expo(x, pull)
+    assert 0.0 <= e <= 1.0
+    assert e == pytest.approx(expo, abs=0.05)
+    assert t_max == pytest.approx(25.0, rel=0.03)
+    assert 0.15 < rms < 0.45  # the 0.3 N noise, not a misfit
+    # Astern, recorded as negative pulls, with its own full thrust.
+    x, pull = _bollard(expo, t_max=17.5, seed=seed + 10, reverse=True)
+    e, t_max, _ = fit_thrust_expo(x, pull)
+    assert e == pytest.approx(expo, abs=0.05) and t_max == pytest.approx(17.5, rel=0.04)
+
+
+def test_bollard_fit_of_the_simulated_thrusters_is_exact():
+    # The simulator's own thrust map, varied to a curve: no noise, so the fit is the truth.
+    from usv_docking.sim.dynamics import pwm_to_thrust
+    from usv_docking.sim.variation import PlantVariation
+
+    tp = PlantVariation(thrust_expo=0.4).apply(load_boat_config()).thrusters
+    pwm = np.arange(1550.0, 1901.0, 50.0)
+    x = (pwm - tp.pwm_neutral - tp.pwm_deadband) / (tp.pwm_max - tp.pwm_neutral - tp.pwm_deadband)
+    e, t_max, rms = fit_thrust_expo(x, [pwm_to_thrust(p, tp) for p in pwm])
+    assert (e, t_max) == (pytest.approx(0.4, abs=1e-9), pytest.approx(tp.max_thrust_forward))
+    assert rms < 1e-9
+
+
+def test_bollard_fit_keeps_the_expo_in_range():
+    # A curve bent the other way (thrust ~ sqrt x) is outside [0, 1]: the fit gives the nearest edge.
+    x = np.linspace(0.1, 1.0, 8)
+    assert fit_thrust_expo(x, 20.0 * np.sqrt(x))[0] == 0.0
+    assert fit_thrust_expo(x, 20.0 * x ** 3)[0] == 1.0
+
+
+@pytest.mark.parametrize("x,pull,message", [
+    ([0.5, 0.5, 0.5], [5.0, 5.1, 4.9], "two PWM steps"),
+    ([0.2, 1.4], [1.0, 20.0], r"in \[0, 1\]"),
+    ([0.2, 0.5], [1.0], "2 PWM fractions but 1 thrusts"),
+    ([0.2, float("nan")], [1.0, 2.0], "not finite"),
+    ([0.2, 0.5, 0.9], [0.0, 0.0, 0.0], "no thrust"),
+])
+def test_bollard_fit_bad_input_is_said_plainly(x, pull, message):
+    with pytest.raises(IdentifyError, match=message):
+        fit_thrust_expo(x, pull)

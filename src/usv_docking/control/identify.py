@@ -38,6 +38,11 @@ names), in the mixer's units (module docstring of :mod:`.mixer`):
 :func:`write_overlay` writes those as a YAML overlay on config/controller.yaml
 (load it after that file: ``controller_config:=PATH`` of the launch files, or a
 second ``rosparam load``); :func:`plot_fit` draws the fit against the data.
+
+The step test takes each thruster's thrust as linear in PWM. How it bends
+(``thrust_expo``) comes from a bollard test instead, the boat tied to a load
+cell at the dock (docs/commissioning.md): :func:`fit_thrust_expo` fits
+``T_max ((1 - e) x + e x^2)`` to the steady pulls.
 """
 
 from __future__ import annotations
@@ -60,6 +65,7 @@ __all__ = [
     "step_schedule",
     "read_bag",
     "fit",
+    "fit_thrust_expo",
     "simulate",
     "write_overlay",
     "plot_fit",
@@ -493,6 +499,50 @@ def fit(data: StepTestData, pwm: Optional[PwmMap] = None, dt: float = 0.02, wind
     res.rms_surge = float(np.sqrt(np.mean((mu - u) ** 2)))
     res.rms_yaw = float(np.sqrt(np.mean((mr - r) ** 2)))
     return res
+
+
+def fit_thrust_expo(pwm_offsets_fraction: Sequence[float],
+                    thrust_newton: Sequence[float]) -> Tuple[float, float, float]:
+    """Bollard test: the thrust curve ``T = T_max ((1 - e) x + e x^2)`` fitted to steady pulls.
+
+    ``pwm_offsets_fraction``: each sample's PWM offset beyond the deadband as a fraction
+    x in [0, 1] of the span beyond it (``(|pwm - neutral| - pwm_deadband) / (span -
+    pwm_deadband)``, the mixer's x); ``thrust_newton``: the steady pull [N] (its
+    magnitude, so astern pulls may be given negative). One direction per call.
+
+    Least squares over e in [0, 1] with T_max free: ``a x + b x^2`` with a, b >= 0
+    (a = T_max (1 - e), b = T_max e) is a convex problem whose minimum is the
+    unconstrained one when that has a, b >= 0, else the better of the edges e = 0
+    and e = 1. Returns (expo [-], max thrust at x = 1 [N], RMS residual [N]);
+    fewer than two distinct PWM steps beyond the deadband, fractions outside [0, 1]
+    or no thrust raise :class:`IdentifyError`.
+    """
+    x = np.asarray(pwm_offsets_fraction, dtype=float).ravel()
+    y = np.abs(np.asarray(thrust_newton, dtype=float).ravel())
+    if x.shape != y.shape:
+        raise IdentifyError("bollard test: %d PWM fractions but %d thrusts" % (x.size, y.size))
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        raise IdentifyError("bollard test: a PWM fraction or a thrust is not finite")
+    if np.any(x < 0.0) or np.any(x > 1.0 + 1e-9):
+        raise IdentifyError("bollard test: PWM fractions must lie in [0, 1] (the offset beyond the deadband over "
+                            "the span beyond it), got %.3g .. %.3g" % (x.min(), x.max()))
+    if np.unique(x[x > 0.0]).size < 2:
+        raise IdentifyError("bollard test: need steady pulls at two PWM steps or more beyond the deadband")
+    basis = np.column_stack([x, x * x])
+    coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
+    candidates = [coef] if coef.min() >= 0.0 else []
+    if not candidates:
+        for k in (0, 1):  # e = 0: thrust linear in x; e = 1: thrust proportional to x^2
+            col = basis[:, k]
+            c = np.zeros(2)
+            c[k] = max(0.0, float(col @ y) / float(col @ col))
+            candidates.append(c)
+    best = min(candidates, key=lambda c: float(np.sum((basis @ c - y) ** 2)))
+    t_max = float(best.sum())
+    if not t_max > 0.0:
+        raise IdentifyError("bollard test: no thrust measured beyond the deadband")
+    rms = float(np.sqrt(np.mean((basis @ best - y) ** 2)))
+    return float(best[1]) / t_max, t_max, rms
 
 
 def _thrust_us(res: Identified, p: np.ndarray) -> np.ndarray:
