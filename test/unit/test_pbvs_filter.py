@@ -588,3 +588,69 @@ def test_a_clock_a_little_behind_is_no_jump():
     f.state(t + 100.0)
     assert f.update(t + 0.6, estimate(t + 0.55, rng)).outcome == "accepted"
     assert f.clock_resets == 0 and f.initialised
+
+
+# -- far, honestly vague estimates are weighed, not refused ---------------------------------------
+
+WIDE_GATES = dict(max_sigma_position=3.5, max_sigma_yaw=0.35, max_position_trace=25.0)
+
+
+def far_estimate(t, rng, sigma, dist=8.0):
+    """The dock ``dist`` m ahead with Gaussian noise of ``sigma`` m that the estimate honestly reports."""
+    boat = DOCK.compose(Pose2D.make(-dist, 0.3, 0.0))
+    rel = relative_pose(boat, DOCK)
+    rel = Pose2D.make(rel.x + rng.normal(0, sigma), rel.y + rng.normal(0, sigma), rel.yaw + rng.normal(0, 0.02))
+    cov = (sigma ** 2, 0.0, 0.0, 0.0, sigma ** 2, 0.0, 0.0, 0.0, 0.02 ** 2)
+    return DockEstimate(t, rel, boat.compose(rel), cov)
+
+
+def test_far_vague_estimates_start_a_coarse_belief_at_once_with_wide_gates_and_init_chi2():
+    rng = np.random.RandomState(4)
+    ests = [far_estimate(i * DT, rng, 1.0) for i in range(20)]
+    narrow = DockFilter(FilterConfig())  # sigma 1 m: trace 2 m^2 over the 1 m^2 gate
+    coarse = DockFilter(FilterConfig(init_chi2=7.81, **WIDE_GATES))
+    first = None
+    for i, e in enumerate(ests):
+        narrow.update(i * DT, e)
+        if coarse.update(i * DT, e).outcome == "initialised" and first is None:
+            first = i
+    assert not narrow.initialised and narrow.rejected_by_reason["uncertain"] == 20
+    assert first is not None and first <= 4  # three estimates that agree within their own sigmas
+    s = coarse.state(2.0)
+    err = math.hypot(s.belief.x - DOCK.x, s.belief.y - DOCK.y)
+    sigma_belief = math.sqrt(s.covariance[0] + s.covariance[4])
+    assert err < 3.0 * sigma_belief  # coarse, and it says so
+
+
+def test_a_coarse_belief_is_refined_by_near_estimates_when_the_jump_bound_scales():
+    results = {}
+    for sig in (0.0, 3.0):
+        f = DockFilter(FilterConfig(init_chi2=7.81, jump_sigmas=sig, **WIDE_GATES))
+        rng = np.random.RandomState(5)
+        t = 0.0
+        # Far estimates 1.2 m off, honestly vague (1.5 m), start the belief there...
+        for _ in range(10):
+            e = far_estimate(t, rng, 0.05)
+            wrong = Pose2D.make(e.world.x + 1.2, e.world.y, e.world.yaw)
+            f.update(t, DockEstimate(t, e.relative, wrong, (1.5 ** 2, 0, 0, 0, 1.5 ** 2, 0, 0, 0, 0.02 ** 2)))
+            t += DT
+        assert f.initialised
+        # ...then sure, right ones from close up.
+        first = None
+        for _ in range(30):
+            r = f.update(t, estimate(t, rng))
+            first = first or r.outcome
+            t += DT
+        s = f.state(t)
+        results[sig] = (first, math.hypot(s.belief.x - DOCK.x, s.belief.y - DOCK.y))
+    assert results[0.0][0] == "jump"  # fixed bounds: 1.2 m from the belief is refused, whatever P says
+    assert results[3.0][0] == "accepted" and results[3.0][1] < 0.1  # weighed in by the Kalman gain
+
+
+def test_jump_sigmas_still_refuses_a_sure_outlier_against_a_sure_belief():
+    f, rng, t = initialised_filter(FilterConfig(jump_sigmas=3.0))
+    for _ in range(10):
+        f.update(t, estimate(t, rng))
+        t += DT
+    r = f.update(t, estimate(t, rng, offset=(1.0, 0.0, 0.0)))
+    assert r.outcome == "jump"

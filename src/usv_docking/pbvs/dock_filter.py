@@ -28,7 +28,9 @@ Per estimate, in this order (the first failing check names the rejection):
 5. ``uncertain``: the estimate's own uncertainty is too large (per-axis
    sigmas or the position trace).
 6. Against the belief (once there is one): ``jump``, a position or yaw jump
-   beyond a fixed bound regardless of covariance; then ``chi2``, the squared
+   beyond a bound (``max_jump_*``, widened to ``jump_sigmas`` sigmas of the
+   innovation P + R where that is larger, so a coarse belief or an honestly
+   vague estimate is weighed rather than refused); then ``chi2``, the squared
    Mahalanobis distance of the innovation (yaw wrapped) under P + R beyond a
    chi-square threshold with 3 degrees of freedom (11.34: 99 %).
 
@@ -39,7 +41,9 @@ that an over-confident network cannot freeze the filter.
 
 Initialisation: estimates that pass the checks 1-5 are buffered. When
 ``init_count`` of them, stamped within ``init_window`` seconds, agree (within
-``init_spread_*`` of one of them), the belief starts at their median, so one
+``init_spread_*`` of one of them, or within ``init_chi2`` of it under both
+covariances, so far estimates with an honest metre of sigma can start a coarse
+belief that nearer ones then refine), the belief starts at their median, so one
 outlier can neither seed nor bias it; the buffered estimates that do not
 agree are counted as ``init_outlier``, those that age out as ``init_expired``.
 
@@ -255,6 +259,9 @@ class FilterConfig:
                                          lo_open=True)
     init_spread_yaw: float = config_param(0.26, "rad", "yaw agreement for initialisation (15 deg)", 0.0, math.pi,
                                     lo_open=True)
+    init_chi2: float = config_param(0.0, "-", "or agreement within this squared Mahalanobis distance under both "
+                                    "estimates' covariances, so far, vague estimates can start a coarse belief "
+                                    "(7.81: 95 %, 3 dof; 0: spreads only)", 0.0, 1e3)
     process_noise_position: float = config_param(1e-3, "m^2/s", "random-walk variance rate of x and y (VIO drift)",
                                            0.0, 10.0)
     process_noise_yaw: float = config_param(1e-5, "rad^2/s", "random-walk variance rate of yaw (VIO drift)", 0.0, 1.0)
@@ -278,6 +285,9 @@ class FilterConfig:
                                       "covariance", 0.0, 100.0, lo_open=True)
     max_jump_yaw: float = config_param(0.35, "rad", "reject a yaw this far from the belief (20 deg)", 0.0, math.pi,
                                  lo_open=True)
+    jump_sigmas: float = config_param(0.0, "-", "the jump bounds widen to this many sigmas of the innovation (P + R) "
+                                      "where that is larger: a coarse belief or a vague estimate is weighed by the "
+                                      "chi2 gate, not refused (0: fixed bounds)", 0.0, 100.0)
     max_estimate_age: float = config_param(1.0, "s", "reject an estimate stamped longer ago than this", 0.0, 60.0,
                                      lo_open=True)
     future_tolerance: float = config_param(0.1, "s", "reject an estimate stamped further ahead than this", 0.0, 10.0)
@@ -436,6 +446,13 @@ def _near(m: _Meas, centre: np.ndarray, spread_pos: float, spread_yaw: float) ->
     """``m`` lies within ``spread_pos`` [m] and ``spread_yaw`` [rad] of ``centre``."""
     return (math.hypot(m.z[0] - centre[0], m.z[1] - centre[1]) <= spread_pos
             and abs(wrap_angle(m.z[2] - centre[2])) <= spread_yaw)
+
+
+def _chi2(a: _Meas, b: _Meas) -> float:
+    """Squared Mahalanobis distance between two measurements under the sum of their covariances (yaw wrapped)."""
+    d = a.z - b.z
+    d[2] = wrap_angle(d[2])
+    return float(d @ np.linalg.solve(a.R + b.R, d))
 
 
 def _sigmas(m: _Meas) -> Tuple[float, float, float]:
@@ -714,9 +731,13 @@ class DockFilter:
         dpos = math.hypot(nu[0], nu[1])
         S = self._P_at(meas.stamp) + meas.R
         d2 = float(nu @ np.linalg.solve(S, nu))
-        if dpos > c.max_jump_position or abs(nu[2]) > c.max_jump_yaw:
+        jump_pos, jump_yaw = c.max_jump_position, c.max_jump_yaw
+        if c.jump_sigmas > 0.0:
+            jump_pos = max(jump_pos, c.jump_sigmas * math.sqrt(max(0.0, float(np.linalg.eigvalsh(S[:2, :2])[-1]))))
+            jump_yaw = max(jump_yaw, c.jump_sigmas * math.sqrt(max(0.0, float(S[2, 2]))))
+        if dpos > jump_pos or abs(nu[2]) > jump_yaw:
             reason, detail = "jump", "jump of %.2f m / %.1f deg from the belief (bounds %.2f m / %.1f deg)" % (
-                dpos, math.degrees(nu[2]), c.max_jump_position, math.degrees(c.max_jump_yaw))
+                dpos, math.degrees(nu[2]), jump_pos, math.degrees(jump_yaw))
         elif d2 > c.chi2_threshold:
             reason, detail = "chi2", "chi2 %.1f > %.2f (%.2f m / %.1f deg from the belief)" % (
                 d2, c.chi2_threshold, dpos, math.degrees(nu[2]))
@@ -916,7 +937,8 @@ class DockFilter:
                                % (len(expired), c.init_window), len(expired))
         best: List[_Meas] = []
         for cand in reversed(self._init_buf):  # newest first: on a tie the newest cluster wins
-            members = [m for m in self._init_buf if _near(m, cand.z, c.init_spread_position, c.init_spread_yaw)]
+            members = [m for m in self._init_buf if _near(m, cand.z, c.init_spread_position, c.init_spread_yaw)
+                       or (c.init_chi2 > 0.0 and _chi2(m, cand) <= c.init_chi2)]
             if len(members) > len(best):
                 best = members
         if len(best) < c.init_count:
