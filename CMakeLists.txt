@@ -6,6 +6,7 @@ find_package(catkin REQUIRED COMPONENTS
   dynamic_reconfigure
   std_msgs
   geometry_msgs
+  actionlib_msgs
 )
 
 # Installs src/usv_docking through setup.py (package_dir={'': 'src'}).
@@ -24,6 +25,13 @@ add_service_files(
   SetMode.srv
 )
 
+# pbvs_node's action servers (~dock, ~undock).
+add_action_files(
+  FILES
+  Dock.action
+  Undock.action
+)
+
 # Live tuning of the controller (rqt_reconfigure); the .cfg reads the
 # parameter table from the library.
 generate_dynamic_reconfigure_options(
@@ -34,10 +42,11 @@ generate_messages(
   DEPENDENCIES
   std_msgs
   geometry_msgs
+  actionlib_msgs
 )
 
 catkin_package(
-  CATKIN_DEPENDS message_runtime dynamic_reconfigure std_msgs geometry_msgs
+  CATKIN_DEPENDS message_runtime dynamic_reconfigure std_msgs geometry_msgs actionlib_msgs
 )
 
 # Every executable in scripts/ (thin nodes and CLIs that call the library).
@@ -47,7 +56,7 @@ catkin_install_python(
   DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION}
 )
 
-install(DIRECTORY launch config models msg srv cfg
+install(DIRECTORY launch config models msg srv action cfg
   DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}
 )
 

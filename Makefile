@@ -57,7 +57,7 @@ $(VENV38)/.stamp: requirements/py38.txt
 
 # The catkin workspace: build/ws/src/usv_docking -> this checkout. cfg/Controller.cfg is
 # generated from cascade.CONTROLLER_PARAMS, so a parameter added there rebuilds it.
-$(WS)/.stamp: $(VENV)/.stamp package.xml CMakeLists.txt setup.py $(wildcard msg/*.msg) $(wildcard srv/*.srv) $(wildcard cfg/*.cfg) src/usv_docking/control/cascade.py $(wildcard scripts/*) $(wildcard test/rostest/*.test)
+$(WS)/.stamp: $(VENV)/.stamp package.xml CMakeLists.txt setup.py $(wildcard msg/*.msg) $(wildcard srv/*.srv) $(wildcard action/*.action) $(wildcard cfg/*.cfg) src/usv_docking/control/cascade.py $(wildcard scripts/*) $(wildcard test/rostest/*.test)
 	@$(MAKE) --no-print-directory links
 	@# catkin regenerates the dynamic_reconfigure code only when the .cfg itself changes.
 	@touch cfg/Controller.cfg
