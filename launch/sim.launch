@@ -3,7 +3,7 @@
      and controller_node driving it over that pty, exactly as on the boat.
 
      roslaunch usv_docking sim.launch [seed:=0] [camera:=true] [realtime_factor:=1.0]
-                                      [start:="[6.0, 0.0, 0.0]"] [controller:=true] [dock:=false estimator:=oracle|open_loop|ndpe model:=PATH] [rviz:=false] [wind_speed:=-1]
+                                      [start:="[6.0, 0.0, 0.0]"] [controller:=true] [dock:=false estimator:=oracle|open_loop|ndpe model:=PATH autostart:=true] [rviz:=false] [wind_speed:=-1]
                                       [camera_rate:=-1] [camera_replay:=0]
                                       [ns:=/] [frame_prefix:=] [clock:=true] [port:=/tmp/usv_docking_sim/stm32]
 
@@ -33,6 +33,8 @@
   <arg name="rviz" default="false"/>
   <!-- The docking loop: an estimator + pbvs_node, the controller in AUTO, docking starts at once. -->
   <arg name="dock" default="false"/>
+  <!-- With dock:=true: pbvs_node starts docking at once; false: it waits for /pbvs/start or a Dock goal. -->
+  <arg name="autostart" default="true"/>
   <!-- Where dock estimates come from: ndpe (the model on the fisheye), oracle (ground truth +
        noise) or open_loop (the dock remembered in drifting VIO); the last two: simulator only. -->
   <arg name="estimator" default="oracle"/>
@@ -98,7 +100,7 @@
         <param name="base_frame" value="$(arg frame_prefix)base_link"/>
         <param name="node/goal_frame" value="$(arg frame_prefix)dock_goal"/>
         <param name="node/dock_frame" value="$(arg frame_prefix)dock"/>
-        <param name="node/autostart" value="true"/>
+        <param name="node/autostart" value="$(arg autostart)"/>
         <remap from="estimate" to="estimator/estimate"/>
       </node>
     </group>
