@@ -4,6 +4,7 @@
 
      roslaunch usv_docking sim.launch [seed:=0] [camera:=true] [realtime_factor:=1.0]
                                       [start:="[6.0, 0.0, 0.0]"] [controller:=true] [dock:=false estimator:=oracle|open_loop|ndpe model:=PATH autostart:=true] [rviz:=false] [wind_speed:=-1]
+                                      [current_speed:=-1 current_direction:=0] [variation:="{mass_scale: 1.2}"]
                                       [camera_rate:=-1] [camera_replay:=0]
                                       [ns:=/] [frame_prefix:=] [clock:=true] [port:=/tmp/usv_docking_sim/stm32]
 
@@ -25,6 +26,13 @@
   <arg name="port" default="/tmp/usv_docking_sim/stm32"/>
   <!-- Mean wind [m/s]; negative keeps config/sim_world.yaml's (3.36 m/s, the paper's trials). -->
   <arg name="wind_speed" default="-1"/>
+  <!-- Current [m/s] flowing toward current_direction [rad in sim_world]; negative speed keeps the world file's. -->
+  <arg name="current_speed" default="-1"/>
+  <arg name="current_direction" default="0"/>
+  <!-- The boat varied (a YAML flow mapping of usv_docking.sim.variation.PlantVariation fields, e.g.
+       "{mass_scale: 1.2, thrust_expo: 0.6, reverse_ratio: 0.6, yaw_damping_scale: 0.8, thruster_time_constant: 0.2}");
+       {} is the shipped boat. The simulator writes what it runs as /sim/conditions. -->
+  <arg name="variation" default="{}"/>
   <!-- Camera frame rate [Hz]; negative keeps config/sim_boat.yaml's (30). -->
   <arg name="camera_rate" default="-1"/>
   <!-- N > 0: render N frames, then loop them instead of rendering (bench-ndpe: the node's own rate). -->
@@ -54,6 +62,9 @@
       <param name="frame_prefix" value="$(arg frame_prefix)"/>
       <param name="publish_clock" value="$(arg clock)"/>
       <param name="wind_speed" value="$(arg wind_speed)"/>
+      <param name="current_speed" value="$(arg current_speed)"/>
+      <param name="current_direction" value="$(arg current_direction)"/>
+      <rosparam param="plant_variation" subst_value="true">$(arg variation)</rosparam>
       <param name="camera_rate" value="$(arg camera_rate)"/>
       <param name="camera_replay" value="$(arg camera_replay)"/>
       <rosparam param="start_dock_relative" subst_value="true">$(arg start)</rosparam>

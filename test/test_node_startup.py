@@ -30,6 +30,12 @@ CASES = [
     ("sim_node", ["_boat_config:=/no/such/boat.yaml"], "boat.yaml"),
     ("sim_node", ["_camera_rate:=0"], "~camera_rate must be > 0 Hz"),
     ("sim_node", ["_camera_replay:=-2"], "~camera_replay must be >= 0 frames"),
+    ("sim_node", ["_current_speed:=nan"], "~current_speed and ~current_direction must be finite"),
+    ("sim_node", ["_current_speed:=0.2", "_current_direction:=inf"], "~current_speed and ~current_direction must"),
+    ("sim_node", ["_plant_variation:={mass_scal: 1.2}"], "~plant_variation: unknown field(s) mass_scal"),
+    ("sim_node", ["_plant_variation:={thrust_expo: 1.5}"], "~plant_variation: plant variation.thrust_expo"),
+    ("sim_node", ["_plant_variation:=[1.2, 0.5]"], "~plant_variation must be a mapping of mass_scale"),
+    ("sim_node", ["_plant_variation:={mass_scale: 1000.0}"], "~plant_variation: plant variation"),
     ("pbvs_node", ["_filter:={chi2_threshld: 3.0}"], "chi2_threshld"),
 ]
 

@@ -32,7 +32,13 @@ Parameters
     ``~realtime_factor`` (1.0; 0 = as fast as possible), ``~physics_rate``
     (Hz, 200), ``~camera`` (bool, true), ``~thrust_timeout`` (s, 0.5),
     ``~ground_truth_rate`` (Hz, 50), ``~wind_speed`` (m/s, the YAML's mean when
-    unset or negative; gusts scale with it), ``~frame_prefix`` (str, ""; prepended to
+    unset or negative; gusts scale with it), ``~current_speed`` (m/s, the YAML's
+    when negative, -1) flowing toward ``~current_direction`` (rad in sim_world, 0),
+    ``~plant_variation`` (a mapping of
+    :class:`usv_docking.sim.variation.PlantVariation` fields, e.g.
+    ``{mass_scale: 1.2, thrust_expo: 0.6}``; empty: the shipped boat; the boat
+    the run really has is written back as ``~conditions``, with its wind and
+    current), ``~frame_prefix`` (str, ""; prepended to
     every frame id, for several boats on one master), ``~publish_clock`` (bool,
     true; false: a second boat's simulator on the same master follows the
     ``/clock`` the first one publishes instead of pacing itself),
@@ -55,6 +61,7 @@ import dataclasses
 import math
 import threading
 import time
+from typing import Optional
 
 import rospy
 import tf2_ros
@@ -68,9 +75,10 @@ from usv_docking.dock_memory import pose_from_param
 from usv_docking.geometry import Transform3D
 from usv_docking.msg import ContactEvent, ThrustCommand
 from usv_docking.nodes.common import ConfigError, param, run_node
-from usv_docking.sim.conditions import with_wind
-from usv_docking.sim.config import load_boat_config, load_world_config
+from usv_docking.sim.conditions import with_current, with_wind
+from usv_docking.sim.config import SimConfigError, load_boat_config, load_world_config
 from usv_docking.sim.simulation import Simulation
+from usv_docking.sim.variation import PlantVariation
 from usv_docking.sim.world import Scene
 
 NEUTRAL = 1500.0
@@ -133,6 +141,41 @@ def image_msg(img, frame: str, t: rospy.Time) -> Image:
     return m
 
 
+def current_from_params(world, speed: float, to_direction: float):
+    """``world`` with ``~current_speed`` [m/s] toward ``~current_direction`` [rad]; a negative speed keeps the file's."""
+    if not (math.isfinite(speed) and math.isfinite(to_direction)):
+        raise ConfigError("~current_speed and ~current_direction must be finite (m/s, negative: the world file's; "
+                          "rad, the direction it flows toward), got %r and %r" % (speed, to_direction))
+    return with_current(world, speed, to_direction) if speed >= 0.0 else world
+
+
+def plant_variation_from_param(value) -> Optional[PlantVariation]:
+    """``~plant_variation``: a mapping of :class:`PlantVariation` fields, or None for an empty one (the shipped boat)."""
+    fields = ", ".join(f.name for f in dataclasses.fields(PlantVariation))
+    if value in ({}, "", None):
+        return None
+    if not isinstance(value, dict):
+        raise ConfigError("~plant_variation must be a mapping of %s (empty: the shipped boat), got %r" % (fields, value))
+    unknown = sorted(set(value) - {f.name for f in dataclasses.fields(PlantVariation)})
+    if unknown:
+        raise ConfigError("~plant_variation: unknown field(s) %s (known: %s)" % (", ".join(map(str, unknown)), fields))
+    try:
+        return PlantVariation(**value)
+    except SimConfigError as e:
+        raise ConfigError("~plant_variation: %s" % e) from e
+
+
+def conditions_record(boat, world, variation: Optional[PlantVariation]) -> dict:
+    """The water and the boat a run has (``~conditions``): wind, current, the varied plant's values."""
+    h, t = boat.hull, boat.thrusters
+    return {"wind_speed": float(world.wind.mean_speed), "current_speed": float(world.current.speed),
+            "current_direction": float(world.current.to_direction), "mass": float(h.mass),
+            "yaw_inertia": float(h.yaw_inertia), "damping_yaw_linear": float(h.damping_yaw_linear),
+            "thrust_expo": float(t.thrust_expo), "reverse_ratio": float(t.reverse_ratio),
+            "thruster_time_constant": float(t.time_constant),
+            "variation": {k: v for k, v in variation.as_dict().items() if v is not None} if variation else {}}
+
+
 class SimNode:
     def __init__(self):
         seed = param("seed", 0, int)
@@ -156,6 +199,14 @@ class SimNode:
         wind = param("wind_speed", -1.0, float)
         if wind >= 0.0 and math.isfinite(wind):  # a trial's wind, overriding the YAML's mean (gusts scale with it)
             world = with_wind(world, wind)
+        world = current_from_params(world, param("current_speed", -1.0, float),
+                                    param("current_direction", 0.0, float))
+        variation = plant_variation_from_param(rospy.get_param("~plant_variation", {}))
+        if variation is not None:
+            try:
+                boat = variation.apply(boat)
+            except SimConfigError as e:  # a varied value outside sim_boat.yaml's range
+                raise ConfigError("~plant_variation: %s" % e) from e
         camera_rate = param("camera_rate", -1.0, float)
         if camera_rate > 0.0 and math.isfinite(camera_rate):  # overriding sim_boat.yaml's camera.rate_hz
             boat = dataclasses.replace(boat, camera=dataclasses.replace(boat.camera, rate_hz=camera_rate))
@@ -195,8 +246,14 @@ class SimNode:
         rospy.Subscriber("thrust", ThrustCommand, self.on_thrust, queue_size=5)
         rospy.Service("~new_scene", Trigger, self.on_new_scene)
         self.info = self.camera_info_msg()
-        rospy.loginfo("sim: seed %d, dock at %s, start %s, realtime factor %s, camera %s",
-                      seed, tuple(round(v, 2) for v in self.sim.dock_pose), tuple(start), self.rtf, self.camera)
+        # What this run's water and boat are, for the record (docking_trial keeps it): ~conditions.
+        self.conditions = conditions_record(boat, world, variation)
+        rospy.set_param("~conditions", self.conditions)
+        rospy.loginfo("sim: seed %d, dock at %s, start %s, realtime factor %s, camera %s, wind %.2f m/s, "
+                      "current %.2f m/s toward %.2f rad, plant %s",
+                      seed, tuple(round(v, 2) for v in self.sim.dock_pose), tuple(start), self.rtf, self.camera,
+                      world.wind.mean_speed, world.current.speed, world.current.to_direction,
+                      "varied %s" % variation.as_dict() if variation is not None else "as shipped")
 
     def camera_info_msg(self) -> CameraInfo:
         ci = self.sim.camera_info()
