@@ -1,6 +1,7 @@
 """docking_trial / bench-docking's trial runner: one real simulated docking (sim.launch, oracle
 estimator, 3x real time) with ``record_estimates``, which keeps every DockPoseEstimate for
-replaying the DockFilter offline."""
+replaying the DockFilter offline, and one in a current on a varied plant (sim.launch current_speed,
+current_direction, variation) with its image -> PWM latency."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ import math
 import multiprocessing
 import os
 import sys
+
+import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "src"))
@@ -83,3 +86,30 @@ def test_trial_records_every_estimate_with_the_true_dock():
     assert r["searches"] >= 1  # the supervisor's own count, through DockingState: every docking starts searching
     assert set(outcome_record(r)).isdisjoint(("path", "trace", "events", "estimates", "true_dock"))
     assert outcome_record(r)["accepted_estimates"] == r["accepted_estimates"]
+
+
+def test_trial_in_a_current_on_a_varied_plant_runs_that_plant_and_measures_latency():
+    from usv_docking.sim.config import load_boat_config
+
+    variation = {"mass_scale": 1.25, "thrust_expo": 0.5, "reverse_ratio": 0.6, "yaw_damping_scale": 1.5,
+                 "thruster_time_constant": 0.2}
+    with multiprocessing.get_context("spawn").Pool(1, maxtasksperchild=1) as pool:
+        r = pool.apply(run_trial, (7, [5.0, -0.4, -0.1]), dict(
+            estimator="oracle", timeout=60.0, realtime_factor=3.0, wind=1.0, current=[0.15, 1.0],
+            variation=variation))
+    # The simulator ran this water and this boat (its ~conditions, through sim.launch's args).
+    c = r["sim_conditions"]
+    shipped = load_boat_config(None)
+    assert c["mass"] == pytest.approx(1.25 * shipped.hull.mass)
+    assert c["damping_yaw_linear"] == pytest.approx(1.5 * shipped.hull.damping_yaw_linear)
+    assert (c["thrust_expo"], c["reverse_ratio"], c["thruster_time_constant"]) == pytest.approx((0.5, 0.6, 0.2))
+    assert (c["wind_speed"], c["current_speed"], c["current_direction"]) == pytest.approx((1.0, 0.15, 1.0))
+    assert c["variation"] == pytest.approx(variation)
+    assert r["success"], outcome_record(r)
+    # Image -> PWM: one latency for most estimates the filter took in, each after its image.
+    lat = r["latency_ms"]
+    assert len(lat) > 0.5 * r["accepted_estimates"] > 0
+    assert all(x > 0 for x in lat)
+    assert 0 < r["latency_ms_p50"] <= r["latency_ms_p99"] <= max(lat)
+    assert "latency_ms" not in outcome_record(r) and outcome_record(r)["latency_ms_p99"] == r["latency_ms_p99"]
+    assert isinstance(r["contact_before_docked"], bool) and r["contacts_over_0p3_mps"] <= r["contacts"]

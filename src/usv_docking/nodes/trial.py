@@ -5,7 +5,11 @@ trials never share state), watches ``/pbvs/state``, the ground truth and the
 hull contacts, and ends at DOCKED + a settle time, ABORTED, or the timeout.
 Success is the trials' rule: the hull footprint fully inside the 1.5 × 1.5 m
 docking area with heading error ≤ 20°, within the timeout, with no hull contact
-faster than 0.5 m/s. Prints the outcome (and, with ``--json``, a JSON line).
+faster than 0.5 m/s. It also measures the image → PWM latency of every
+estimate (:func:`image_to_pwm_latencies`). ``--wind``, ``--current`` and
+``--variation`` set the water and the boat; ``--from-set heldout K`` runs start
+K of a bench start set as ``make bench-docking`` does. Prints the outcome (and,
+with ``--json``, a JSON line).
 With ``--report PNG`` the run is recorded to a rosbag beside it (the topics of
 :data:`usv_docking.viz.report.REPORT_TOPICS`) and its docking report is written.
 """
@@ -13,6 +17,7 @@ With ``--report PNG`` the run is recorded to a rosbag beside it (the topics of
 from __future__ import annotations
 
 import argparse
+import bisect
 import contextlib
 import json
 import math
@@ -24,7 +29,7 @@ import subprocess
 import sys
 import threading
 import time
-from typing import Dict, List, Optional
+from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
 from usv_docking.pbvs.supervisor import RULES
 
@@ -39,7 +44,75 @@ def free_port() -> int:
 
 
 #: The bulky fields of a trial's result, left out of its one-line record (:func:`outcome_record`).
-BULKY_FIELDS = ("path", "trace", "events", "estimates", "true_dock")
+BULKY_FIELDS = ("path", "trace", "events", "estimates", "true_dock", "latency_ms")
+
+#: Hull contacts faster than this [m/s] are counted apart (``contacts_over_0p3_mps``), as the library loop does.
+HARD_CONTACT = 0.3
+
+
+def image_to_pwm_latencies(estimates: Iterable[Tuple[float, float]], cycles: Iterable[Tuple[float, bool]],
+                           commands: Iterable[Tuple[float, bool]]) -> List[float]:
+    """Image stamp → estimate → goal → PWM on the wire, one latency [s] per estimate.
+
+    ``estimates``: ``(image stamp, published)`` per DockPoseEstimate: its ``header.stamp``
+    and ``header.stamp + latency`` (the estimator's own time of publication).
+    ``cycles``: ``(stamp, goal sent)`` per pbvs_node cycle (its DockingState; the goal
+    on ``/pbvs/goal`` and tf2 carries the same stamp). ``commands``: ``(stamp, auto)``
+    per controller cycle (``/controller/command``, stamped right after the frame went
+    out on the serial line; ``auto``: mode AUTO). All sim time [s].
+
+    An estimate's latency is the stamp of the first AUTO command after the first
+    pbvs cycle after the estimate was published, minus the image stamp: the PWM
+    that first carries a goal computed with the estimate in the filter. "After" is
+    strict (a cycle stamped in the same clock tick may have run before the estimate
+    arrived), so the figure errs long by at most a tick. An estimate whose next
+    cycle sent no goal (SEARCH, DOCKED, ABORTED), or whose next command after that
+    goal is not AUTO, or that came too late in the trial for either, has none.
+    Accepted and rejected estimates alike: the nodes' path is the same for both.
+    """
+    cycles = sorted(cycles)
+    commands = sorted(commands)
+    cycle_t = [c[0] for c in cycles]
+    command_t = [c[0] for c in commands]
+    out = []
+    for image, published in estimates:
+        i = bisect.bisect_right(cycle_t, published)
+        if i == len(cycles) or not cycles[i][1]:
+            continue
+        j = bisect.bisect_right(command_t, cycle_t[i])
+        if j == len(commands) or not commands[j][1]:
+            continue
+        out.append(command_t[j] - image)
+    return out
+
+
+def percentile(xs: Sequence[float], q: float) -> Optional[float]:
+    """The ``q``-th percentile of ``xs`` (linear between ranks, as numpy's default); None when empty."""
+    xs = sorted(xs)
+    if not xs:
+        return None
+    k = (len(xs) - 1) * q / 100.0
+    lo, hi = int(math.floor(k)), int(math.ceil(k))
+    return xs[lo] + (xs[hi] - xs[lo]) * (k - lo)
+
+
+def variation_arg(variation: Optional[Dict]) -> str:
+    """A PlantVariation dict as sim.launch's ``variation:=`` (a YAML flow mapping; None fields left out)."""
+    items = sorted((k, v) for k, v in (variation or {}).items() if v is not None)
+    return "{%s}" % ", ".join("%s: %.10f" % (k, float(v)) for k, v in items)
+
+
+def condition_args(wind: Optional[float] = None, current: Optional[Sequence[float]] = None,
+                   variation: Optional[Dict] = None) -> List[str]:
+    """sim.launch arguments for a trial's wind [m/s], current ([m/s, toward rad]) and plant variation."""
+    args = []
+    if wind is not None:
+        args.append("wind_speed:=%.4f" % float(wind))
+    if current is not None:
+        args += ["current_speed:=%.4f" % float(current[0]), "current_direction:=%.4f" % float(current[1])]
+    if variation:
+        args.append("variation:=" + variation_arg(variation))
+    return args
 
 _NUMBER = re.compile(r"[-+]?\d+(?:\.\d+)?")
 
@@ -71,8 +144,20 @@ def outcome_record(result: Dict) -> Dict:
 def run_trial(seed: int, start: List[float], estimator: str = "oracle", timeout: float = 120.0,
               realtime_factor: float = 1.0, camera: Optional[bool] = None, settle: float = 3.0,
               extra_args: Optional[List[str]] = None, wall_limit: float = 600.0,
-              record_estimates: bool = False, bag: Optional[str] = None) -> Dict:
+              record_estimates: bool = False, bag: Optional[str] = None, wind: Optional[float] = None,
+              current: Optional[Sequence[float]] = None, variation: Optional[Dict] = None) -> Dict:
     """Run one docking trial in a fresh master; returns the outcome as a dict.
+
+    ``wind`` (mean [m/s]), ``current`` ([speed m/s, direction it flows toward, rad in the
+    simulator's world]) and ``variation`` (a :class:`usv_docking.sim.variation.PlantVariation`
+    as a dict) set the trial's water and boat (None: the world file's, the shipped boat),
+    as a start of :func:`usv_docking.loop.starts.start_set` gives them. The result's
+    ``sim_conditions`` is what the simulator says it ran (its ``~conditions``).
+
+    The result also has ``latency_ms``, image stamp → PWM on the wire per estimate
+    (:func:`image_to_pwm_latencies`), with its ``latency_ms_p50`` / ``latency_ms_p99``;
+    ``contacts_over_0p3_mps``; and ``contact_before_docked`` (any hull contact before
+    DOCKED, or at all in a trial that never docked).
 
     ``record_estimates``: the result also has ``estimates``, every DockPoseEstimate the
     estimator published, as ``[stamp, world x, y, yaw, relative x, y, yaw, 9 covariance
@@ -92,7 +177,8 @@ def run_trial(seed: int, start: List[float], estimator: str = "oracle", timeout:
     args = ["roslaunch", "-p", str(port), "usv_docking", "sim.launch", "dock:=true", "estimator:=" + estimator,
             "seed:=%d" % seed, "start:=[%s]" % ", ".join("%.4f" % v for v in start),
             "camera:=%s" % ("true" if camera else "false"), "realtime_factor:=%g" % realtime_factor,
-            "port:=%s" % os.path.join(home, "trial_%d" % port, "tty")] + list(extra_args or [])
+            "port:=%s" % os.path.join(home, "trial_%d" % port, "tty")] + condition_args(wind, current, variation) \
+        + list(extra_args or [])
     log = open(os.path.join(home, "trial_%d.log" % port), "w")
     launch = subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT)
     recorder = None
@@ -126,7 +212,7 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_esti
     from nav_msgs.msg import Odometry
 
     from usv_docking.geometry import pose2d_from_pose_msg, relative_pose
-    from usv_docking.msg import ContactEvent, DockingState, DockPoseEstimate
+    from usv_docking.msg import ContactEvent, DockingState, DockPoseEstimate, ThrustCommand
     from usv_docking.pbvs.success import docking_success
 
     names = {DockingState.PHASE_IDLE: "IDLE", DockingState.PHASE_SEARCH: "SEARCH",
@@ -135,7 +221,7 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_esti
              DockingState.PHASE_ABORTED: "ABORTED"}
     lock = threading.Lock()
     st: Dict = {"phases": [], "contacts": [], "path": [], "trace": [], "events": [], "state": None,
-                "estimates": []}
+                "estimates": [], "estimate_times": [], "cycles": [], "commands": [], "docked_at": None}
     wall0 = time.monotonic()
     while True:  # the master comes up with roslaunch
         try:
@@ -149,6 +235,9 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_esti
     def on_state(m):
         with lock:
             st["state"] = m
+            st["cycles"].append((m.header.stamp.to_sec(), math.isfinite(m.goal.x)))
+            if m.phase == DockingState.PHASE_DOCKED and st["docked_at"] is None:
+                st["docked_at"] = m.header.stamp.to_sec()
             if not st["phases"] or st["phases"][-1] != names[m.phase]:
                 st["phases"].append(names[m.phase])
             # Every change of phase or of what the phase is doing, with its reason (published in the
@@ -181,17 +270,26 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_esti
 
     def on_estimate(m):
         with lock:
-            st["estimates"].append([m.header.stamp.to_sec(), m.world.x, m.world.y, m.world.theta,
-                                    m.relative.x, m.relative.y, m.relative.theta] + list(m.covariance))
+            st["estimate_times"].append((m.header.stamp.to_sec(), m.header.stamp.to_sec() + max(0.0, m.latency)))
+            if record_estimates:
+                st["estimates"].append([m.header.stamp.to_sec(), m.world.x, m.world.y, m.world.theta,
+                                        m.relative.x, m.relative.y, m.relative.theta] + list(m.covariance))
+
+    def on_command(m):
+        with lock:
+            st["commands"].append((m.header.stamp.to_sec(), m.mode == ThrustCommand.MODE_AUTO))
+
+    def on_contact(m):
+        with lock:
+            st["contacts"].append((m.header.stamp.to_sec(), m.impact_speed))
 
     subs = [rospy.Subscriber("/pbvs/state", DockingState, on_state, queue_size=50),
-            rospy.Subscriber("/sim/contact", ContactEvent, lambda m: st["contacts"].append(m.impact_speed),
-                             queue_size=50),
+            rospy.Subscriber("/sim/contact", ContactEvent, on_contact, queue_size=50),
+            rospy.Subscriber("/estimator/estimate", DockPoseEstimate, on_estimate, queue_size=100),
+            rospy.Subscriber("/controller/command", ThrustCommand, on_command, queue_size=200),
             rospy.Subscriber("/sim/ground_truth/odom", Odometry, on_truth, queue_size=5),
             rospy.Subscriber("/sim/ground_truth/dock", PoseStamped,
                              lambda m: st.update(dock=pose2d_from_pose_msg(m.pose)), queue_size=1)]
-    if record_estimates:
-        subs.append(rospy.Subscriber("/estimator/estimate", DockPoseEstimate, on_estimate, queue_size=100))
     t0 = None
     end_at = None
     outcome = "timeout"
@@ -214,14 +312,26 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_esti
             break
     for s in subs:
         s.unregister()
+    try:
+        conditions = rospy.get_param("/sim/conditions", None)  # what the simulator ran: wind, current, plant
+    except (OSError, KeyError, rospy.ROSException):  # the master went with the simulator
+        conditions = None
     with lock:
         truth, dock, state = st.get("truth"), st.get("dock"), st["state"]
+        contacts, docked_at = list(st["contacts"]), st["docked_at"]
+        latency = image_to_pwm_latencies(st["estimate_times"], st["cycles"], st["commands"])
+    speeds = [c[1] for c in contacts]
+    latency_ms = [round(1000.0 * x, 2) for x in latency]
     result = {"seed": seed, "start": list(start), "estimator": estimator, "outcome": outcome,
               "phases": st["phases"], "time_to_dock_s": end_at if outcome == "docked" else None,
-              "contacts": len(st["contacts"]), "max_contact_speed": max(st["contacts"], default=0.0),
-              "contacts_over_limit": sum(1 for c in st["contacts"] if c > CONTACT_LIMIT),
+              "contacts": len(contacts), "max_contact_speed": max(speeds, default=0.0),
+              "contacts_over_limit": sum(1 for c in speeds if c > CONTACT_LIMIT),
+              "contacts_over_0p3_mps": sum(1 for c in speeds if c > HARD_CONTACT),
+              "contact_before_docked": any(docked_at is None or c[0] < docked_at for c in contacts),
               "accepted_estimates": state.accepted_estimates if state else 0,
               "rejected_estimates": state.rejected_estimates if state else 0,
+              "latency_ms": latency_ms, "latency_ms_p50": percentile(latency_ms, 50),
+              "latency_ms_p99": percentile(latency_ms, 99), "sim_conditions": conditions,
               "path": st["path"], "trace": st["trace"], "events": st["events"], "wall_s": time.monotonic() - wall0}
     result.update(rule_counts(state))
     if record_estimates:
@@ -250,6 +360,16 @@ def main(argv=None) -> int:
     p.add_argument("--realtime-factor", type=float, default=1.0, help="simulator pacing [1]")
     p.add_argument("--model", help="NDPE checkpoint for --estimator ndpe [models/ndpe.pt]")
     p.add_argument("--wind", type=float, help="mean wind speed [m/s] [config/sim_world.yaml]")
+    p.add_argument("--current", type=float, nargs=2, metavar=("SPEED", "TOWARD"),
+                   help="a steady current [m/s] flowing toward TOWARD [rad in the simulator's world] "
+                        "[config/sim_world.yaml]")
+    p.add_argument("--variation", metavar="YAML",
+                   help="the boat varied, e.g. '{mass_scale: 1.2, thrust_expo: 0.6}' (fields of "
+                        "usv_docking.sim.variation.PlantVariation) [the shipped boat]")
+    p.add_argument("--from-set", nargs=2, metavar=("SET", "K"),
+                   help="run start K (0-based) of a bench start set (dev, heldout: usv_docking.loop.starts): "
+                        "its seed, start, wind, current and plant; --seed/--start/--wind/--current/--variation "
+                        "are then ignored")
     p.add_argument("--rviz", action="store_true", help="watch it: sim.launch's rviz:=true (config/docking.rviz)")
     p.add_argument("--json", action="store_true", help="also print the outcome as one JSON line")
     p.add_argument("--report", metavar="PNG", help="record the run (rosbag beside PNG, .bag) and write its "
@@ -258,12 +378,33 @@ def main(argv=None) -> int:
     extra = []
     if a.model:
         extra.append("model:=" + os.path.abspath(a.model))
-    if a.wind is not None:
-        extra.append("wind_speed:=%.3f" % a.wind)
     if a.rviz:
         extra.append("rviz:=true")
+    seed, start, wind, current, variation = a.seed, a.start, a.wind, a.current, None
+    if a.variation:
+        import yaml
+
+        try:
+            variation = yaml.safe_load(a.variation)
+        except yaml.YAMLError as e:
+            p.error("--variation: not YAML: %s" % e)
+        if not isinstance(variation, dict):
+            p.error("--variation wants a mapping, e.g. '{mass_scale: 1.2}', got %r" % a.variation)
+    if a.from_set:
+        from usv_docking.loop.starts import start_set
+
+        try:
+            k = int(a.from_set[1])
+            s = start_set(a.from_set[0], k + 1)[k]
+        except (ValueError, IndexError) as e:
+            p.error("--from-set %s: %s" % (" ".join(a.from_set), e))
+        seed, start, wind, current, variation = s["seed"], s["start"], s["wind"], s["current"], s["variation"]
+        print("docking_trial: %s start %d: seed %d, %.1f m out, bearing %.0f deg, heading error %.0f deg, wind "
+              "%.1f m/s, current %s, plant %s" % (a.from_set[0], k, seed, s["distance"], s["bearing_deg"],
+                                                  s["heading_error_deg"], wind, current, variation or "as shipped"))
     bag = os.path.splitext(a.report)[0] + ".bag" if a.report else None
-    r = run_trial(a.seed, a.start, a.estimator, a.timeout, a.realtime_factor, extra_args=extra, bag=bag)
+    r = run_trial(seed, start, a.estimator, a.timeout, a.realtime_factor, extra_args=extra, bag=bag, wind=wind,
+                  current=current, variation=variation)
     if "final_pos_err_m" in r:
         print("docking_trial: %s — %s in %s s; final %.2f m from the dock pose (%.2f m off the axis), "
               "heading error %.1f deg; %d contacts (max %.2f m/s); estimates %d accepted, %d rejected"
@@ -271,6 +412,9 @@ def main(argv=None) -> int:
                  "%.1f" % r["time_to_dock_s"] if r["time_to_dock_s"] is not None else "-",
                  r["final_pos_err_m"], r["final_y_m"], r["final_yaw_err_deg"], r["contacts"],
                  r["max_contact_speed"], r["accepted_estimates"], r["rejected_estimates"]))
+        if r["latency_ms_p50"] is not None:
+            print("docking_trial: image -> PWM latency p50 %.0f ms, p99 %.0f ms over %d estimates"
+                  % (r["latency_ms_p50"], r["latency_ms_p99"], len(r["latency_ms"])))
     else:
         print("docking_trial: FAILURE — no ground truth received (%s)" % r["outcome"])
     if a.json:
@@ -279,7 +423,7 @@ def main(argv=None) -> int:
         from usv_docking.viz.report import write_report
 
         print("docking_trial: report %s (bag %s)" % (write_report(bag, a.report, title="docking_trial seed %d, %s"
-                                                                   % (a.seed, a.estimator)), bag))
+                                                                   % (seed, a.estimator)), bag))
     return 0 if r["success"] else 1
 
 
