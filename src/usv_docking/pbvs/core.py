@@ -17,11 +17,21 @@ the latest time, which tf2 composes from the latest ``world → base_link``);
 
 from __future__ import annotations
 
+import dataclasses
 from typing import List, NamedTuple, Optional
 
 from usv_docking.geometry import Pose2D
-from usv_docking.pbvs.dock_filter import DockEstimate, DockFilter, FilterState, FilterUpdate
-from usv_docking.pbvs.supervisor import DockingSupervisor, Output, PbvsConfig, load_pbvs_config, sync_filter
+from usv_docking.pbvs.dock_filter import MODES, DockEstimate, DockFilter, FilterState, FilterUpdate, PbvsConfigError
+from usv_docking.pbvs.supervisor import (
+    ABORTED,
+    DOCKED,
+    IDLE,
+    DockingSupervisor,
+    Output,
+    PbvsConfig,
+    load_pbvs_config,
+    sync_filter,
+)
 
 __all__ = ["Cycle", "PbvsCore", "goal_in_base"]
 
@@ -60,6 +70,25 @@ class PbvsCore:
         if self.config.node.reset_filter_on_start and not self.supervisor.active:
             self.filter.reset()
         return self.supervisor.start(t)
+
+    def set_filter_mode(self, mode: str) -> bool:
+        """Run the dock filter in ``mode`` (``every_frame`` or ``first_estimate``) from now on; True if it changed.
+
+        A filter in another mode is replaced by a new one in that mode, the rest of
+        ``config.filter`` kept: uninitialised and its counters at zero, as after
+        ``DockFilter.reset`` (which :meth:`start` does anyway with ``node/reset_filter_on_start``).
+        The Dock action's goal mode. Only while not docking (IDLE, DOCKED, ABORTED): raises
+        RuntimeError otherwise, and :class:`PbvsConfigError` for an unknown mode.
+        """
+        if mode not in MODES:
+            raise PbvsConfigError("filter mode must be one of %s, got %r" % (", ".join(MODES), mode))
+        if mode == self.filter.config.mode:
+            return False
+        if self.supervisor.phase not in (IDLE, DOCKED, ABORTED):
+            raise RuntimeError("the filter mode cannot change while docking")
+        self.config = self.config._replace(filter=dataclasses.replace(self.config.filter, mode=mode))
+        self.filter = DockFilter(self.config.filter)
+        return True
 
     def abort(self, t: float, reason: str = "abort requested") -> bool:
         """Stop docking now (the ``~abort`` service). False if not docking."""
