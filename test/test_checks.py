@@ -19,8 +19,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 VENV38_PY = os.path.join(ROOT, ".venv38", "bin", "python")
 # Run by their own drivers: ndpe.test takes model:=PATH (test/test_ndpe_node.py runs it on a generated
 # checkpoint and on models/ndpe.pt); bad_input_docking.test's output is read for tracebacks
-# (test/test_bad_input_docking.py).
-OWN_DRIVER = ("ndpe.test", "bad_input_docking.test")
+# (test/test_bad_input_docking.py), and dock_action.test's too (test/test_dock_action.py).
+OWN_DRIVER = ("ndpe.test", "bad_input_docking.test", "dock_action.test")
 ROSTESTS = sorted(t for t in glob.glob(os.path.join(ROOT, "test", "rostest", "*.test"))
                   if os.path.basename(t) not in OWN_DRIVER)
 
