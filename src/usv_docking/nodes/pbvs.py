@@ -39,10 +39,22 @@ Publishes
     estimates of the last ``MARKER_ESTIMATE_AGE`` seconds with the filter's
     verdict, and a status text.
 Services
-    ``~start``, ``~abort`` (std_srvs/Trigger).
+    ``~start``, ``~abort`` (std_srvs/Trigger): start docking in the configured filter mode (ends
+    an undock), abort docking or an undock.
+Actions (actionlib, docs/pbvs.md "Dock and Undock actions")
+    ``~dock`` (usv_docking/Dock): starts docking as ``~start`` does, with the goal's filter mode
+    (the filter is rebuilt when it differs, :meth:`~usv_docking.pbvs.core.PbvsCore.set_filter_mode`),
+    feedback each cycle, succeeded at DOCKED, aborted at ABORTED or the goal's timeout; a
+    cancel aborts the docking (no goal: the controller holds neutral) and ends it preempted.
+    ``~undock`` (usv_docking/Undock): from IDLE, DOCKED or ABORTED with a belief
+    (:mod:`usv_docking.pbvs.undock`); the supervisor is aborted first (it commands nothing)
+    and the node broadcasts the undock goal as ``node/goal_frame`` until the boat is at the
+    pre-dock point, then none. The servers' goals run on their own threads; every change of
+    the docking happens under the node's lock, and no actionlib call is made while holding it.
 Parameters
     ``config/pbvs.yaml`` (sections ``filter``, ``supervisor``, ``geometry``,
-    ``node``; every value with its unit) and ``~world_frame``/``~base_frame``
+    ``node``; every value with its unit), ``~undock/astern_step``, ``~undock/timeout``
+    (:class:`~usv_docking.pbvs.undock.UndockConfig`) and ``~world_frame``/``~base_frame``
     from ``config/frames.yaml``.
 """
 
@@ -53,6 +65,7 @@ import math
 import threading
 import time
 
+import actionlib
 import rospy
 import tf2_ros
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -69,16 +82,41 @@ from usv_docking.geometry import (
     pose2d_from_pose_msg,
     quaternion_from_yaw,
     transform3d_from_pose_msg,
+    wrap_angle,
 )
-from usv_docking.msg import DockingState, DockPoseEstimate
+from usv_docking.msg import (
+    DockAction,
+    DockFeedback,
+    DockingState,
+    DockPoseEstimate,
+    DockResult,
+    UndockAction,
+    UndockFeedback,
+    UndockResult,
+)
 from usv_docking.nodes.common import TF_ERRORS, guarded, param, run_node
+from usv_docking.pbvs import dock_goal, undock
 from usv_docking.pbvs.core import PbvsCore
-from usv_docking.pbvs.dock_filter import REJECT_REASONS, estimate_from_msg
-from usv_docking.pbvs.supervisor import PHASE_NAMES, load_pbvs_config
+from usv_docking.pbvs.dock_filter import REJECT_REASONS, PbvsConfigError, estimate_from_msg
+from usv_docking.pbvs.supervisor import ABORTED, DOCKED, IDLE, PHASE_NAMES, load_pbvs_config
+from usv_docking.pbvs.undock import Undocker, load_undock_config, undock_refusal
 from usv_docking.viz.markers import MarkerScene, build_markers, estimate_view, status_text
 
 #: Estimates drawn on ``~markers``: those received in the last this many seconds [s] (at most 30).
 MARKER_ESTIMATE_AGE = 3.0
+
+#: An action goal's thread wakes at least this often [s of wall time] without a cycle (a paused clock).
+ACTION_WAKE = 0.5
+
+
+class ActiveGoal:
+    """An action goal being followed: its run (DockRun or Undocker), what the cycles left for its
+    thread to publish, and the verdict once it has ended. Guarded by the node's lock."""
+
+    def __init__(self, run):
+        self.run = run
+        self.feedback = []
+        self.verdict = None
 
 
 def pose_msg(pose: Pose2D, frame: str, stamp) -> PoseStamped:
@@ -104,12 +142,14 @@ def transform_msg(pose: Pose2D, parent: str, child: str, stamp) -> TransformStam
 
 class PbvsNode:
     def __init__(self):
-        self.cfg = load_pbvs_config(rospy.get_param("~", {}))
+        params = dict(rospy.get_param("~", {}))
+        self.undock_cfg = load_undock_config(params.pop("undock", None))
+        self.cfg = load_pbvs_config(params)
         self.world_frame = param("world_frame", "camera_odom_frame", str)
         self.base_frame = param("base_frame", "base_link", str)
         self.lock = threading.Lock()
         self.core = PbvsCore(self.cfg)  # the same object the closed-loop library runs (usv_docking.loop)
-        self.filter, self.supervisor = self.core.filter, self.core.supervisor
+        self.supervisor = self.core.supervisor
         self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(10.0))
         self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
         self.tf = tf2_ros.TransformBroadcaster()
@@ -134,6 +174,19 @@ class PbvsNode:
         rospy.Subscriber("estimate", DockPoseEstimate, guarded("pbvs", self.on_estimate), queue_size=10)
         rospy.Service("~start", Trigger, self.on_start)
         rospy.Service("~abort", Trigger, self.on_abort)
+        self.ticked = threading.Condition(self.lock)  # notified each cycle and on a preempt request
+        self.dock_goal = None  # ActiveGoal(DockRun) while a Dock goal is followed
+        self.undock_goal = None  # ActiveGoal(Undocker) while an undock runs
+        # Last: their execute threads outlive a configuration error raised before them.
+        self.dock_server = actionlib.SimpleActionServer(
+            rospy.get_name() + "/dock", DockAction, execute_cb=self.action_body(self.execute_dock, "dock"),
+            auto_start=False)
+        self.undock_server = actionlib.SimpleActionServer(
+            rospy.get_name() + "/undock", UndockAction, execute_cb=self.action_body(self.execute_undock, "undock"),
+            auto_start=False)
+        for server in (self.dock_server, self.undock_server):
+            server.register_preempt_callback(self.wake)
+            server.start()
         if self.cfg.node.autostart:
             self.core.start(rospy.get_time())
         # reset=True: a plain rospy.Timer's thread ends (ROSTimeMovedBackwardsException) when the clock goes back.
@@ -153,15 +206,204 @@ class PbvsNode:
         if not r.accepted and r.outcome not in ("pending", "ignored", "reset"):
             rospy.logwarn_throttle(2.0, "pbvs: estimate rejected (%s): %s" % (r.outcome, r.detail))
 
+    @property
+    def filter(self):
+        return self.core.filter
+
+    def docking(self) -> bool:
+        """The supervisor is driving a docking (SEARCH .. FINAL); call with the lock held."""
+        return self.supervisor.phase not in (IDLE, DOCKED, ABORTED)
+
+    def use_mode(self, mode: str) -> None:
+        """The dock filter in ``mode`` (rebuilt if it runs another); only while not docking, lock held."""
+        if self.core.set_filter_mode(mode):
+            self.state_resets = 0  # the new filter counts from 0
+            rospy.loginfo("pbvs: dock filter rebuilt in %s mode", mode)
+
+    def end_undock(self, outcome: int, reason: str) -> bool:
+        """Stop a running undock (its goal ends with ``outcome``); lock held. True if one ran."""
+        g, self.undock_goal = self.undock_goal, None
+        if g is None:
+            return False
+        g.verdict = g.run.stop(outcome, reason)
+        self.ticked.notify_all()
+        return True
+
     def on_start(self, _req):
         with self.lock:
-            ok = self.core.start(rospy.get_time())
+            t = rospy.get_time()
+            self.end_undock(undock.PREEMPTED, "undock ended by ~start")
+            if not self.docking():
+                self.use_mode(self.cfg.filter.mode)
+            ok = self.core.start(t)
         return TriggerResponse(success=bool(ok), message="docking started" if ok else "already docking")
 
     def on_abort(self, _req):
         with self.lock:
-            ok = self.core.abort(rospy.get_time(), "abort requested")
+            t = rospy.get_time()
+            undocking = self.end_undock(undock.ABORTED_OUTCOME, "undock aborted by ~abort")
+            ok = self.core.abort(t, "abort requested")
+        if undocking:
+            return TriggerResponse(success=True, message="undock aborted")
         return TriggerResponse(success=bool(ok), message="aborted" if ok else "not docking")
+
+    # -- the actions: each goal's execute callback runs on its server's thread --------------------
+
+    def wake(self):
+        """A preempt request (a cancel or a newer goal): wake the goal threads now."""
+        with self.lock:
+            self.ticked.notify_all()
+
+    def action_body(self, body, what):
+        """``body`` as an execute callback that never leaves a goal active or the boat driven after a bug."""
+        server_of = {"dock": lambda: self.dock_server, "undock": lambda: self.undock_server}[what]
+        result_of = {"dock": DockResult, "undock": UndockResult}[what]
+
+        def execute(goal):
+            try:
+                body(goal)
+            except Exception as e:  # noqa: BLE001 - a bug must end in a safe stop and one clear error
+                reason = "pbvs: %s goal failed (%s: %s): docking and undocking stopped" % (what, type(e).__name__, e)
+                rospy.logerr(reason)
+                with self.lock:
+                    self.end_undock(undock.ABORTED_OUTCOME, reason)
+                    self.core.abort(rospy.get_time(), reason)
+                    self.dock_goal = None
+                server = server_of()
+                if server.is_active():
+                    server.set_aborted(result_of(outcome=2, reason=reason), reason)
+
+        return execute
+
+    def wait_goal(self, server, g: ActiveGoal):
+        """Block (lock held) until the cycles left something for goal ``g``, a preempt request or a timeout."""
+        if not g.feedback and g.verdict is None and not server.is_preempt_requested():
+            self.ticked.wait(ACTION_WAKE)
+        feedback, g.feedback = g.feedback, []
+        return feedback
+
+    def execute_dock(self, goal):
+        server = self.dock_server
+        with self.lock:
+            g, refused = self.begin_dock(rospy.get_time(), goal)
+        if refused:
+            nan = math.nan
+            server.set_aborted(DockResult(outcome=dock_goal.OUTCOME_ABORTED, distance_error=nan, heading_error=nan,
+                                          reason=refused), refused)
+            return
+        while True:
+            with self.lock:
+                feedback = self.wait_goal(server, g)
+                verdict = g.verdict
+                if verdict is None and server.is_preempt_requested():
+                    if server.is_new_goal_available():  # the next goal decides whether docking goes on
+                        verdict = g.run.preempted("replaced by a newer Dock goal")
+                    else:
+                        self.core.abort(rospy.get_time(), "Dock goal cancelled")
+                        verdict = g.run.preempted("cancelled: docking aborted, no goal (the controller holds neutral)")
+                    if self.dock_goal is g:
+                        self.dock_goal = None
+                elif verdict is None and rospy.is_shutdown():
+                    verdict = dock_goal.DockVerdict(dock_goal.OUTCOME_ABORTED, False, math.nan, math.nan,
+                                                    "pbvs_node shut down")
+            for out in feedback:
+                server.publish_feedback(DockFeedback(
+                    phase=out.phase, phase_name=PHASE_NAMES[out.phase], distance_error=out.distance_error,
+                    heading_error=out.heading_error, reason=out.reason))
+            if verdict is not None:
+                result = DockResult(outcome=verdict.outcome, distance_error=verdict.distance_error,
+                                    heading_error=verdict.heading_error, reason=verdict.reason)
+                if verdict.succeeded:
+                    server.set_succeeded(result, verdict.reason)
+                elif verdict.outcome == dock_goal.OUTCOME_PREEMPTED:
+                    server.set_preempted(result, verdict.reason)
+                else:
+                    server.set_aborted(result, verdict.reason)
+                rospy.loginfo("pbvs: Dock goal ended %s: %s", verdict.outcome, verdict.reason)
+                return
+
+    def begin_dock(self, t, goal):
+        """Start (or go on with) docking for a Dock goal; lock held. (ActiveGoal, None) or (None, why not)."""
+        try:
+            mode = dock_goal.filter_mode(goal.mode, self.cfg.filter.mode)
+        except PbvsConfigError as e:
+            return None, str(e)
+        note = dock_goal.HINT_NOT_USED if goal.use_hint else ""
+        self.end_undock(undock.PREEMPTED, "undock ended by a Dock goal")
+        if self.docking() and mode != self.filter.config.mode:
+            self.core.abort(t, "restarting in %s mode for a Dock goal" % mode)
+        if not self.docking():
+            self.use_mode(mode)
+            self.core.start(t)
+        # Else a docking in this mode is under way (~start, or the goal this one replaced): followed as it is.
+        self.dock_goal = ActiveGoal(dock_goal.DockRun(t, goal.timeout, note))
+        rospy.loginfo("pbvs: Dock goal accepted (%s mode)%s", mode, "; " + note if note else "")
+        return self.dock_goal, None
+
+    def execute_undock(self, goal):
+        server = self.undock_server
+        with self.lock:
+            t = rospy.get_time()
+            fs = self.filter.state(t)
+            refused = undock_refusal(self.supervisor.phase, fs.belief if fs.initialised else None)
+            if refused is None:
+                # The supervisor commands nothing from now on: its DOCKED goal would pull the boat back in.
+                self.core.abort(t, "undocking (Undock goal)")
+                self.end_undock(undock.PREEMPTED, "replaced by a newer Undock goal")
+                g = self.undock_goal = ActiveGoal(Undocker.for_supervisor(self.supervisor, t, goal.timeout,
+                                                                          self.undock_cfg))
+        if refused:
+            server.set_aborted(UndockResult(outcome=undock.ABORTED_OUTCOME, distance=math.nan, reason=refused),
+                               refused)
+            return
+        rospy.loginfo("pbvs: Undock goal accepted")
+        while True:
+            with self.lock:
+                feedback = self.wait_goal(server, g)
+                verdict = g.verdict
+                if verdict is None and server.is_preempt_requested():
+                    why = "replaced by a newer Undock goal" if server.is_new_goal_available() else "cancelled"
+                    if self.undock_goal is g:
+                        self.end_undock(undock.PREEMPTED, "undock %s: no goal" % why)
+                    verdict = g.verdict if g.verdict is not None else g.run.stop(undock.PREEMPTED, why)
+                elif verdict is None and rospy.is_shutdown():
+                    verdict = g.run.stop(undock.ABORTED_OUTCOME, "pbvs_node shut down")
+            for st in feedback:
+                server.publish_feedback(UndockFeedback(distance=st.distance, stage=st.stage, reason=st.reason))
+            if verdict is not None:
+                result = UndockResult(outcome=verdict.outcome, distance=verdict.distance, reason=verdict.reason)
+                if verdict.outcome == undock.UNDOCKED:
+                    server.set_succeeded(result, verdict.reason)
+                elif verdict.outcome == undock.PREEMPTED:
+                    server.set_preempted(result, verdict.reason)
+                else:
+                    server.set_aborted(result, verdict.reason)
+                rospy.loginfo("pbvs: Undock goal ended %s: %s", undock.OUTCOME_NAMES[verdict.outcome],
+                              verdict.reason)
+                return
+
+    def follow_goals(self, t, out, fs, world_T_base):
+        """The cycle's part for the action goals (lock held): their feedback and verdicts; the goal and
+        the reason to publish (an undock's instead of the supervisor's)."""
+        goal, reason = out.goal, out.reason
+        g = self.dock_goal
+        if g is not None:
+            g.feedback.append(out)
+            verdict = g.run.step(t, out)
+            if verdict is not None:
+                if verdict.outcome == dock_goal.OUTCOME_TIMEOUT:
+                    self.core.abort(t, "Dock goal timed out")
+                    goal = None
+                g.verdict, self.dock_goal = verdict, None
+        u = self.undock_goal
+        if u is not None:
+            st = u.run.step(t, world_T_base, fs.belief if fs.initialised else None)
+            u.feedback.append(st)
+            goal, reason = st.goal, st.reason
+            if st.outcome is not None:
+                u.verdict, self.undock_goal = st, None
+        self.ticked.notify_all()
+        return goal, reason
 
     def boat_pose(self):
         try:
@@ -179,6 +421,7 @@ class PbvsNode:
         with self.lock:
             out, fs, done = self.core.cycle(t, world_T_base)
             self.last_fs = fs
+            goal, reason = self.follow_goals(t, out, fs, world_T_base)
         for what in done:
             rospy.loginfo("pbvs: %s", what)
         if self.supervisor.clock_jumps > self.clock_jumps:
@@ -196,9 +439,15 @@ class PbvsNode:
         if fs.belief is not None:
             transforms.append(transform_msg(fs.belief, self.world_frame, self.cfg.node.dock_frame, now))
             self.dock_pub.publish(pose_msg(fs.belief, self.world_frame, now))
-        if out.goal is not None:
-            transforms.append(transform_msg(out.goal, self.world_frame, self.cfg.node.goal_frame, now))
-            self.goal_pub.publish(pose_msg(out.goal, self.world_frame, now))
+        dist, heading = out.distance_error, out.heading_error
+        if goal is not out.goal:  # an undock's goal, or none after a goal's timeout
+            dist = heading = math.nan
+            if goal is not None and world_T_base is not None:
+                dist = math.hypot(goal.x - world_T_base.x, goal.y - world_T_base.y)
+                heading = wrap_angle(goal.yaw - world_T_base.yaw)
+        if goal is not None:
+            transforms.append(transform_msg(goal, self.world_frame, self.cfg.node.goal_frame, now))
+            self.goal_pub.publish(pose_msg(goal, self.world_frame, now))
         if transforms:
             self.tf.sendTransform(transforms)
         s = DockingState()
@@ -207,14 +456,15 @@ class PbvsNode:
         s.phase = out.phase
         nan = Pose2D(math.nan, math.nan, math.nan)
         s.dock.x, s.dock.y, s.dock.theta = fs.belief if fs.belief is not None else nan
-        s.goal.x, s.goal.y, s.goal.theta = out.goal if out.goal is not None else nan
-        s.distance_error, s.heading_error = out.distance_error, out.heading_error
+        s.goal.x, s.goal.y, s.goal.theta = goal if goal is not None else nan
+        s.distance_error, s.heading_error = dist, heading
         s.accepted_estimates, s.rejected_estimates = fs.accepted, fs.rejected
         for rule, n in self.supervisor.rule_counts.items():
             setattr(s, rule, n)
-        s.reason = out.reason
+        s.reason = reason
         self.state_pub.publish(s)
-        self.draw(t, now, world_T_base, fs, out)
+        self.draw(t, now, world_T_base, fs, out._replace(goal=goal, reason=reason, distance_error=dist,
+                                                         heading_error=heading))
         # On wall time: diagnostic_updater's own period is on ROS time and stops after a jump back.
         if time.monotonic() - self.diag_wall >= 1.0:
             self.diag_wall = time.monotonic()
