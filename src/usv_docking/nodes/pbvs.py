@@ -47,9 +47,10 @@ Actions (actionlib, docs/pbvs.md "Dock and Undock actions")
     feedback each cycle, succeeded at DOCKED, aborted at ABORTED or the goal's timeout; a
     cancel aborts the docking (no goal: the controller holds neutral) and ends it preempted.
     ``~undock`` (usv_docking/Undock): from IDLE, DOCKED or ABORTED with a belief
-    (:mod:`usv_docking.pbvs.undock`); the supervisor is aborted first (it commands nothing)
-    and the node broadcasts the undock goal as ``node/goal_frame`` until the boat is at the
-    pre-dock point, then none. The servers' goals run on their own threads; every change of
+    (:mod:`usv_docking.pbvs.undock`): the node broadcasts the undock goal as ``node/goal_frame``
+    instead of the supervisor's until the boat is at the pre-dock point, then none. The supervisor
+    is left as it is while the undock runs (DOCKED keeps the dock belief frozen) and aborted when
+    it ends if it is still DOCKED (its DOCKED goal would pull the boat back in). The servers' goals run on their own threads; every change of
     the docking happens under the node's lock, and no actionlib call is made while holding it.
 Parameters
     ``config/pbvs.yaml`` (sections ``filter``, ``supervisor``, ``geometry``,
@@ -226,8 +227,15 @@ class PbvsNode:
         if g is None:
             return False
         g.verdict = g.run.stop(outcome, reason)
+        self.undock_ended(rospy.get_time(), g.verdict)
         self.ticked.notify_all()
         return True
+
+    def undock_ended(self, t, st) -> None:
+        """An undock ended (lock held): a supervisor left in DOCKED is aborted, or its DOCKED goal
+        would pull the boat back in."""
+        if self.supervisor.phase == DOCKED:
+            self.core.abort(t, "left the dock (Undock): %s" % st.reason)
 
     def on_start(self, _req):
         with self.lock:
@@ -319,7 +327,7 @@ class PbvsNode:
                     server.set_preempted(result, verdict.reason)
                 else:
                     server.set_aborted(result, verdict.reason)
-                rospy.loginfo("pbvs: Dock goal ended %s: %s", verdict.outcome, verdict.reason)
+                rospy.loginfo("pbvs: Dock goal ended %s: %s", dock_goal.OUTCOME_NAMES[verdict.outcome], verdict.reason)
                 return
 
     def begin_dock(self, t, goal):
@@ -347,8 +355,9 @@ class PbvsNode:
             fs = self.filter.state(t)
             refused = undock_refusal(self.supervisor.phase, fs.belief if fs.initialised else None)
             if refused is None:
-                # The supervisor commands nothing from now on: its DOCKED goal would pull the boat back in.
-                self.core.abort(t, "undocking (Undock goal)")
+                # The supervisor stays where it is (DOCKED keeps the dock belief frozen, as the last metres
+                # in froze it); its goal is not broadcast while the undock runs, and a DOCKED one is
+                # aborted when the undock ends (undock_ended).
                 self.end_undock(undock.PREEMPTED, "replaced by a newer Undock goal")
                 g = self.undock_goal = ActiveGoal(Undocker.for_supervisor(self.supervisor, t, goal.timeout,
                                                                           self.undock_cfg))
@@ -402,6 +411,7 @@ class PbvsNode:
             goal, reason = st.goal, st.reason
             if st.outcome is not None:
                 u.verdict, self.undock_goal = st, None
+                self.undock_ended(t, st)
         self.ticked.notify_all()
         return goal, reason
 

@@ -24,6 +24,7 @@ __all__ = [
     "OUTCOME_ABORTED",
     "OUTCOME_PREEMPTED",
     "OUTCOME_TIMEOUT",
+    "OUTCOME_NAMES",
     "DockRun",
     "DockVerdict",
     "filter_mode",
@@ -33,6 +34,8 @@ __all__ = [
 DEFAULT, FIRST_FRAME, EVERY_FRAME = 0, 1, 2
 #: Dock.action's result outcomes.
 OUTCOME_DOCKED, OUTCOME_ABORTED, OUTCOME_PREEMPTED, OUTCOME_TIMEOUT = 1, 2, 3, 4
+OUTCOME_NAMES = {OUTCOME_DOCKED: "DOCKED", OUTCOME_ABORTED: "ABORTED", OUTCOME_PREEMPTED: "PREEMPTED",
+                 OUTCOME_TIMEOUT: "TIMEOUT"}
 
 _MODE_NAMES = {FIRST_FRAME: "first_estimate", EVERY_FRAME: "every_frame"}
 
