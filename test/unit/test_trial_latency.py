@@ -20,7 +20,7 @@ from usv_docking.sim.variation import PlantVariation, draw_variation  # noqa: E4
 
 def test_latency_runs_from_the_image_through_the_next_goal_to_the_next_auto_pwm():
     cycles = [(1.0, True), (1.1, True), (1.2, True)]
-    commands = [(t, True) for t in (1.02, 1.06, 1.10, 1.12, 1.14, 1.22)]
+    commands = [(t, True) for t in (0.98, 1.02, 1.06, 1.10, 1.12, 1.14, 1.22)]
     # Image at 1.00, published at 1.03: the cycle at 1.10, then the command at 1.12.
     assert image_to_pwm_latencies([(1.00, 1.03)], cycles, commands) == [pytest.approx(0.12)]
     # Published in the tick of a cycle: that cycle may have run first, so the next one counts (1.20 -> 1.22).
@@ -32,15 +32,30 @@ def test_latency_runs_from_the_image_through_the_next_goal_to_the_next_auto_pwm(
 
 
 def test_estimates_without_a_goal_or_an_auto_pwm_after_them_have_no_latency():
-    commands = [(1.12, True), (1.22, False)]
+    commands = [(0.9, True), (1.12, True), (1.22, False)]
     # The next cycle sent no goal (SEARCH, DOCKED): no sample, even though a later cycle does.
-    assert image_to_pwm_latencies([(1.0, 1.03)], [(1.1, False), (1.2, True)], commands) == []
+    assert image_to_pwm_latencies([(1.0, 1.03)], [(0.9, True), (1.1, False), (1.2, True)], commands) == []
     # The next command after the goal is not AUTO (STOP, MANUAL): no sample.
-    assert image_to_pwm_latencies([(1.1, 1.15)], [(1.2, True)], commands) == []
+    assert image_to_pwm_latencies([(1.1, 1.15)], [(0.9, True), (1.2, True)], commands) == []
     # Too late in the trial for a cycle, or for a command after it.
-    assert image_to_pwm_latencies([(1.3, 1.31)], [(1.2, True)], commands) == []
-    assert image_to_pwm_latencies([(1.2, 1.21)], [(1.25, True)], commands) == []
-    assert image_to_pwm_latencies([], [(1.2, True)], commands) == []
+    assert image_to_pwm_latencies([(1.3, 1.31)], [(0.9, True), (1.2, True)], commands) == []
+    assert image_to_pwm_latencies([(1.2, 1.21)], [(0.9, True), (1.25, True)], commands) == []
+    assert image_to_pwm_latencies([], [(0.9, True), (1.2, True)], commands) == []
+    # Published before the first command was heard (the trial's subscriber joined late): not measured,
+    # since its "next" command would only be the first one heard.
+    cycles = [(1.0, True), (1.1, True), (1.2, True)]
+    assert image_to_pwm_latencies([(0.98, 1.0), (1.05, 1.08), (1.15, 1.16)], cycles,
+                                  [(1.09, True), (1.22, True)]) == [pytest.approx(0.07)]
+    assert image_to_pwm_latencies([(1.0, 1.01)], [], commands) == []
+    # With header.seq: a command or cycle after a gap in the recording (lost messages) answers nothing,
+    # while the same stamps without a gap do.
+    est = [(1.00, 1.03)]
+    whole = [(0.98, True, 7), (1.02, True, 8), (1.12, True, 9)]
+    assert image_to_pwm_latencies(est, cycles, whole) == [pytest.approx(0.12)]
+    assert image_to_pwm_latencies(est, cycles, [(0.98, True, 7), (1.02, True, 8), (1.12, True, 12)]) == []
+    assert image_to_pwm_latencies(est, [(1.0, True, 3), (1.1, True, 5)], whole) == []
+    assert image_to_pwm_latencies(est, [(1.0, True, 3), (1.1, True, 4)], whole) == [pytest.approx(0.12)]
+    assert image_to_pwm_latencies([(1.0, 1.01)], cycles, []) == []
 
 
 def test_latency_of_a_simulated_pipeline_spans_one_goal_and_one_control_period():

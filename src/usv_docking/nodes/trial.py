@@ -59,7 +59,10 @@ def image_to_pwm_latencies(estimates: Iterable[Tuple[float, float]], cycles: Ite
     ``cycles``: ``(stamp, goal sent)`` per pbvs_node cycle (its DockingState; the goal
     on ``/pbvs/goal`` and tf2 carries the same stamp). ``commands``: ``(stamp, auto)``
     per controller cycle (``/controller/command``, stamped right after the frame went
-    out on the serial line; ``auto``: mode AUTO). All sim time [s].
+    out on the serial line; ``auto``: mode AUTO). All sim time [s]. A cycle or command
+    may carry its ``header.seq`` third: then one that follows a gap in the sequence
+    (messages the recording lost) is not taken as the first after anything, and the
+    estimates it would answer have no latency.
 
     An estimate's latency is the stamp of the first AUTO command after the first
     pbvs cycle after the estimate was published, minus the image stamp: the PWM
@@ -67,20 +70,32 @@ def image_to_pwm_latencies(estimates: Iterable[Tuple[float, float]], cycles: Ite
     strict (a cycle stamped in the same clock tick may have run before the estimate
     arrived), so the figure errs long by at most a tick. An estimate whose next
     cycle sent no goal (SEARCH, DOCKED, ABORTED), or whose next command after that
-    goal is not AUTO, or that came too late in the trial for either, has none.
-    Accepted and rejected estimates alike: the nodes' path is the same for both.
+    goal is not AUTO, or that came too late in the trial for either, has none; nor
+    has one published before the first cycle and the first command heard (the
+    recording had not begun: its "next" command would be the first one heard, not
+    the first one sent). Accepted and rejected estimates alike: the nodes' path is
+    the same for both.
     """
     cycles = sorted(cycles)
     commands = sorted(commands)
+    if not cycles or not commands:
+        return []
     cycle_t = [c[0] for c in cycles]
     command_t = [c[0] for c in commands]
+    heard = max(cycle_t[0], command_t[0])
+
+    def follows_a_gap(xs, k):
+        return k > 0 and len(xs[k]) > 2 and len(xs[k - 1]) > 2 and xs[k][2] != xs[k - 1][2] + 1
+
     out = []
     for image, published in estimates:
+        if published < heard:
+            continue
         i = bisect.bisect_right(cycle_t, published)
-        if i == len(cycles) or not cycles[i][1]:
+        if i == len(cycles) or not cycles[i][1] or follows_a_gap(cycles, i):
             continue
         j = bisect.bisect_right(command_t, cycle_t[i])
-        if j == len(commands) or not commands[j][1]:
+        if j == len(commands) or not commands[j][1] or follows_a_gap(commands, j):
             continue
         out.append(command_t[j] - image)
     return out
@@ -235,7 +250,7 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_esti
     def on_state(m):
         with lock:
             st["state"] = m
-            st["cycles"].append((m.header.stamp.to_sec(), math.isfinite(m.goal.x)))
+            st["cycles"].append((m.header.stamp.to_sec(), math.isfinite(m.goal.x), m.header.seq))
             if m.phase == DockingState.PHASE_DOCKED and st["docked_at"] is None:
                 st["docked_at"] = m.header.stamp.to_sec()
             if not st["phases"] or st["phases"][-1] != names[m.phase]:
@@ -277,7 +292,7 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_esti
 
     def on_command(m):
         with lock:
-            st["commands"].append((m.header.stamp.to_sec(), m.mode == ThrustCommand.MODE_AUTO))
+            st["commands"].append((m.header.stamp.to_sec(), m.mode == ThrustCommand.MODE_AUTO, m.header.seq))
 
     def on_contact(m):
         with lock:
