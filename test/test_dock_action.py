@@ -2,8 +2,8 @@
 
 The rostest's check node (test/rostest/check_dock_action.py) cancels a Dock goal while the
 boat approaches (preempted, ABORTED, neutral PWM), docks with a second goal (feedback from
-SEARCH on, DOCKED, judged on ground truth) and undocks (out past the pre-dock point on ground
-truth). Here the rostest's whole output, pbvs_node's included (sim.launch runs it on the
+SEARCH on, DOCKED, judged on ground truth) and undocks (at the pre-dock point, out of the dock, on
+ground truth). Here the rostest's whole output, pbvs_node's included (sim.launch runs it on the
 screen), must hold no traceback, and what was measured is printed (``-s`` shows it).
 """
 

@@ -11,8 +11,9 @@ comes), driven only through actionlib clients of ``/pbvs/dock`` and ``/pbvs/undo
 2. a Dock goal in EVERY_FRAME mode docks: succeeded, outcome DOCKED, SEARCH and a later phase
    in its feedback, and the trials' rule holds on ground truth;
 3. an Undock goal leaves the dock: succeeded, outcome UNDOCKED, the feedback's distance to the
-   pre-dock point falls, and the true boat ends more than 2 m outside the dock's opening on
-   ground truth with the hull clear of the dock's footprint; then the controller is neutral.
+   pre-dock point falls, and on ground truth the boat ends within that point's radius plus 0.2 m
+   of the true pre-dock point, more than 1 m outside the dock's mouth, with the hull clear of
+   the dock's footprint and no contact over 0.3 m/s; then the controller is neutral.
 
 With ``~result`` set, what was measured is written there as JSON (the pytest driver prints it).
 """
@@ -33,6 +34,7 @@ from nav_msgs.msg import Odometry
 
 from usv_docking.geometry import Pose2D, pose2d_from_pose_msg
 from usv_docking.msg import (
+    ContactEvent,
     DockAction,
     DockGoal,
     DockingState,
@@ -69,6 +71,9 @@ class DockActionTest(unittest.TestCase):
         rospy.Subscriber("/sim/ground_truth/odom", Odometry, lambda m: setattr(cls, "truth", m.pose.pose), queue_size=5)
         rospy.Subscriber("/sim/ground_truth/dock", PoseStamped, lambda m: setattr(cls, "dock", m.pose), queue_size=1)
         rospy.Subscriber("/diagnostics", DiagnosticArray, cls._on_diag, queue_size=10)
+        cls.contacts = []
+        rospy.Subscriber("/sim/contact", ContactEvent, lambda m: cls.contacts.append((time.monotonic(), m.impact_speed)),
+                         queue_size=50)
         cls.dock_client = actionlib.SimpleActionClient("/pbvs/dock", DockAction)
         cls.undock_client = actionlib.SimpleActionClient("/pbvs/undock", UndockAction)
         for c in (cls.dock_client, cls.undock_client):
@@ -213,12 +218,15 @@ class DockActionTest(unittest.TestCase):
         dists = [f.distance for _, f in fb if math.isfinite(f.distance)]
         self.assertTrue(dists and dists[0] > r.distance + 1.0, (dists[:1], r.distance))
         self.assertEqual(m["stages"], ["astern", "to_predock"])
-        # Out of the dock on ground truth: more than 2 m outside its opening (the pre-dock point is
-        # supervisor/predock_distance, 2.5 m, outside it), near the true pre-dock point (its radius plus
-        # what the belief may be off), and the hull, however it is turned, clear of the dock's footprint.
-        self.assertLess(b.x, DOCK.opening_x - 2.0, m)
+        # Out of the dock on ground truth: near the true pre-dock point (supervisor/predock_distance,
+        # 2.5 m, outside the opening; within its radius plus what the belief may be off), base_link
+        # more than 1 m outside the mouth (where the arms end), and the hull, however it is turned,
+        # clear of the dock's footprint; no hard contact on the way out.
         self.assertLess(m["true_distance_to_predock"], predock_radius + 0.2, m)
+        self.assertLess(b.x, DOCK.mouth_x - 1.0, m)
         self.assertLess(b.x + forward_extent(b.yaw, HULL), DOCK.mouth_x, m)
+        hard = [v for t, v in self.contacts if t >= t0 and v > 0.3]
+        self.assertFalse(hard, "contacts over 0.3 m/s while undocking: %s" % hard)
         # Then the goal is withdrawn: neutral once the last one is stale.
         seen, thrust = self.held_neutral(s_end + 1.5, s_end + 3.0)
         self.assertTrue(seen and not thrust, "thrust after the Undock result: %s"
