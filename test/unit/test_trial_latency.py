@@ -17,6 +17,8 @@ sys.path.insert(0, os.path.join(ROOT, "src"))
 from usv_docking.nodes.trial import condition_args, image_to_pwm_latencies, percentile, variation_arg  # noqa: E402
 from usv_docking.sim.variation import PlantVariation, draw_variation  # noqa: E402
 
+pytestmark = pytest.mark.py38
+
 
 def test_latency_runs_from_the_image_through_the_next_goal_to_the_next_auto_pwm():
     cycles = [(1.0, True), (1.1, True), (1.2, True)]
