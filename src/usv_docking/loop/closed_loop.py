@@ -134,10 +134,12 @@ class ClosedLoop:
         next_est, next_pbvs, next_ctrl = t0, t0, t0
         phases: List[str] = []
         contacts: List[Tuple[float, float, bool]] = []  # (t, impact speed, before DOCKED)
+        contact_log: List[list] = []  # [t, impact speed, phase, x, y of the contact point in D]
         path: List[Tuple[float, float, float, float]] = []
         end_at, outcome, docked_at = None, "timeout", None
         latencies: List[float] = []
-        pending_latency: List[float] = []  # image stamps of estimates fused since the last goal went out
+        pending_latency: List[float] = []  # image stamps of estimates fused since the last supervisor cycle
+        in_goal: List[float] = []  # ... of those in the last goal, until a control cycle has used it
         sent, accepted = 0, 0
         outcomes: List[Tuple[str, float, str]] = []  # (estimate's model_id, true distance [m], filter outcome)
         core.start(t0)
@@ -146,6 +148,9 @@ class ClosedLoop:
             t = plant.t - t0
             for e in plant.step(*pwm):
                 contacts.append((t, float(e.impact_speed), docked_at is None))
+                where = relative_pose(plant.dock_pose, Pose2D(e.point[0], e.point[1], 0.0))
+                contact_log.append([round(t, 2), round(float(e.impact_speed), 3), phases[-1] if phases else "",
+                                    round(where.x, 2), round(where.y, 2)])
             now = plant.t
             odo = plant.odometry()
             if odo is not None:
@@ -175,6 +180,9 @@ class ClosedLoop:
                 cyc = core.cycle(now, poses[-1] if poses else None)
                 goal_world = cyc.output.goal
                 goal_stamp = now
+                if goal_world is not None:  # the estimates fused so far are in this goal
+                    in_goal.extend(pending_latency)
+                    pending_latency = []
                 name = PHASE_NAMES[cyc.output.phase]
                 if not phases or phases[-1] != name:
                     phases.append(name)
@@ -191,9 +199,9 @@ class ClosedLoop:
                 goal = StampedGoal(g, goal_stamp) if g is not None else None
                 out = self.ctrl.step(ControlInputs(now=now, mode=Mode.AUTO, goal=goal, twist=twist))
                 pwm = (out.pwm_left, out.pwm_right)
-                if goal is not None and pending_latency:
-                    latencies.extend(now - s for s in pending_latency)
-                    pending_latency = []
+                if goal is not None and in_goal:  # the first PWM computed from a goal that used them
+                    latencies.extend(now - s for s in in_goal)
+                    in_goal = []
             if not path or t - path[-1][0] >= 0.5:
                 p = plant.true_pose()
                 path.append((round(t, 2), p.x, p.y, p.yaw))
@@ -207,6 +215,7 @@ class ClosedLoop:
                   "contacts_over_limit": sum(1 for c in contacts if c[1] > CONTACT_LIMIT),
                   "contacts_over_0p3_mps": sum(1 for c in contacts if c[1] > 0.3),
                   "contact_before_docked": any(c[2] for c in contacts),
+                  "contact_log": contact_log[:20],
                   "estimates_sent": sent, "accepted_estimates": fs.accepted, "rejected_estimates": fs.rejected,
                   "rejected_by_reason": dict(fs.rejected_by_reason),
                   "latency_ms": [1000.0 * x for x in latencies], "path": path, "outcomes": outcomes,
