@@ -415,8 +415,10 @@ def main(argv=None) -> int:
             p.error("--from-set %s: %s" % (" ".join(a.from_set), e))
         seed, start, wind, current, variation = s["seed"], s["start"], s["wind"], s["current"], s["variation"]
         print("docking_trial: %s start %d: seed %d, %.1f m out, bearing %.0f deg, heading error %.0f deg, wind "
-              "%.1f m/s, current %s, plant %s" % (a.from_set[0], k, seed, s["distance"], s["bearing_deg"],
-                                                  s["heading_error_deg"], wind, current, variation or "as shipped"))
+              "%.1f m/s, current %s, plant %s" % (
+                  a.from_set[0], k, seed, s["distance"], s["bearing_deg"], s["heading_error_deg"], wind,
+                  "%.2f m/s toward %.2f rad" % tuple(current) if current else "as in the world file",
+                  variation_arg(variation) if variation else "as shipped"))
     bag = os.path.splitext(a.report)[0] + ".bag" if a.report else None
     r = run_trial(seed, start, a.estimator, a.timeout, a.realtime_factor, extra_args=extra, bag=bag, wind=wind,
                   current=current, variation=variation)
