@@ -110,6 +110,18 @@ MARKER_ESTIMATE_AGE = 3.0
 ACTION_WAKE = 0.5
 
 
+def status_timer_survives_clock_jumps(server) -> None:
+    """actionlib's ActionServer publishes its goals' status on a plain rospy.Timer, whose thread ends
+    (with a traceback) when the clock goes back, and clients then hear no status again: replace
+    it by one with ``reset=True``, like the node's own cycle timer."""
+    a = server.action_server
+    old = getattr(a, "status_timer", None)
+    if old is None:  # status_frequency 0: none to replace
+        return
+    old.shutdown()
+    a.status_timer = rospy.Timer(rospy.Duration(1.0 / a.status_frequency), a.publish_status_async, reset=True)
+
+
 class ActiveGoal:
     """An action goal being followed: its run (DockRun or Undocker), what the cycles left for its
     thread to publish, and the verdict once it has ended. Guarded by the node's lock."""
@@ -188,6 +200,7 @@ class PbvsNode:
         for server in (self.dock_server, self.undock_server):
             server.register_preempt_callback(self.wake)
             server.start()
+            status_timer_survives_clock_jumps(server)
         if self.cfg.node.autostart:
             self.core.start(rospy.get_time())
         # reset=True: a plain rospy.Timer's thread ends (ROSTimeMovedBackwardsException) when the clock goes back.
