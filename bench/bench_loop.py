@@ -61,12 +61,9 @@ def pbvs_overrides(pairs):
 
 
 def _one(args):
-    start, method, overrides, timeout = args
-    from usv_docking.loop.closed_loop import load_stack_configs, run_start
+    start, method, pbvs, ctrl, timeout = args
+    from usv_docking.loop.closed_loop import run_start
 
-    pbvs, ctrl = load_stack_configs()
-    if overrides:
-        pbvs = pbvs_overrides(overrides)
     return run_start(start, make_model(method), pbvs, ctrl, timeout=timeout)
 
 
@@ -160,13 +157,21 @@ def main(argv=None):
 
     from tqdm import tqdm
 
+    # Read once, here: the workers fork from this process with the code and the configs as they are now,
+    # so an edit made while the bench runs cannot reach half of its trials.
+    from usv_docking.loop.closed_loop import load_stack_configs, run_start  # noqa: F401
+
+    pbvs, ctrl = load_stack_configs()
+    if a.overrides:
+        pbvs = pbvs_overrides(a.overrides)
+
     t0 = time.monotonic()
     results = {}
     for name in sets:
         starts = start_set(name, a.heldout if name == "heldout" else a.dev)
         per = {}
         for m in methods:
-            jobs = [(s, m, a.overrides, a.timeout) for s in starts]
+            jobs = [(s, m, pbvs, ctrl, a.timeout) for s in starts]
             with multiprocessing.get_context("fork").Pool(max(1, a.jobs)) as pool:
                 per[m] = list(tqdm(pool.imap(_one, jobs), total=len(jobs), desc="%s %s" % (name, m), unit="trial"))
         oracle = per.get("oracle")

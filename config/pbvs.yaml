@@ -20,6 +20,10 @@ filter:
   init_window: 3.0               # [s]
   init_spread_position: 0.5      # [m]
   init_spread_yaw: 0.26          # [rad] 15 deg
+  # ...or within this squared Mahalanobis distance of it under both covariances:
+  # far estimates with an honest metre of sigma start a coarse belief, which the
+  # nearer, surer ones then refine (0: the spreads only).
+  init_chi2: 7.81                # [-] 95 %, 3 dof
   # Random-walk process noise: lets the belief follow the slow VIO drift of W.
   process_noise_position: 0.001  # [m^2/s] sigma grows 0.1 m in 10 s without estimates
   process_noise_yaw: 1.0e-5      # [rad^2/s] sigma grows 0.6 deg in 10 s
@@ -30,16 +34,21 @@ filter:
   # cannot freeze the filter or make the chi2 gate reject everything.
   min_sigma_position: 0.03       # [m]
   min_sigma_yaw: 0.01            # [rad] 0.6 deg
-  # Gate 1: the estimate's own uncertainty (covariance of `relative`).
-  max_sigma_position: 1.0        # [m] on x or y
+  # Gate 1: the estimate's own uncertainty (covariance of `relative`). Only what
+  # carries no information is refused: the estimator's sigma at its 10 m range is
+  # 3 m, and an honest sigma is weighed by the Kalman gain, not refused.
+  max_sigma_position: 3.5        # [m] on x or y
   max_sigma_yaw: 0.35            # [rad] 20 deg
-  max_position_trace: 1.0        # [m^2] var(x) + var(y)
+  max_position_trace: 25.0       # [m^2] var(x) + var(y)
   max_range: 15.0                # [m] NDPE trained on 3.29 +- 2.01 m; beyond this it extrapolates
   # Gate 2: chi-square test of the innovation under P + R, 3 dof.
   chi2_threshold: 11.34          # [-] 99 % (7.81: 95 %)
   # Gate 3: jump bound against the belief, whatever the covariances say.
   max_jump_position: 0.75        # [m] catches the 1 m outliers
   max_jump_yaw: 0.35             # [rad] 20 deg, catches the 30 deg outliers
+  # ...widened to this many sigmas of the innovation (P + R) where that is more:
+  # a coarse belief or a vague estimate is judged by the chi2 gate (0: fixed).
+  jump_sigmas: 3.0               # [-]
   # Timing: stamps are image stamps, t is the node's clock.
   max_estimate_age: 1.0          # [s] older at arrival -> rejected (too_old)
   future_tolerance: 0.1          # [s] stamped further ahead -> rejected (future)
@@ -161,6 +170,9 @@ supervisor:
   # SEARCH: turn in place (goal yaw search_yaw_step ahead, CCW) until the dock
   # is seen; false: command nothing.
   search_spin: true
+  # ...on the spot where the search began (the controller drives back to it when
+  # wind or current carry the boat off); false: wherever the boat drifts.
+  search_anchor: true
   search_yaw_step: 0.5           # [rad] 29 deg
   # Aborts.
   search_timeout: 120.0          # [s] no dock found (0: never)

@@ -252,7 +252,7 @@ def test_first_estimate_mode_freezes_the_belief():
     (lambda e: e._replace(stamp=e.stamp + 5.0), "future"),
     (lambda e: e._replace(covariance=(0.01, 0.005, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.001)), "bad_covariance"),
     (lambda e: e._replace(covariance=(0.01, 0.0, 0.0, 0.0, -0.01, 0.0, 0.0, 0.0, 0.001)), "bad_covariance"),
-    (lambda e: e._replace(covariance=(4.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.001)), "uncertain"),
+    (lambda e: e._replace(covariance=(16.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.001)), "uncertain"),
     (lambda e: e._replace(covariance=(0.01, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.5)), "uncertain"),
     (lambda e: e._replace(relative=Pose2D(20.0, 0.0, 0.0)), "out_of_range"),
 ])
@@ -349,7 +349,7 @@ def test_configuration_errors_are_clear():
     with pytest.raises(PbvsConfigError, match="must be a number"):
         DockFilter.from_params({"stale_timeout": "2"})
     with pytest.raises(PbvsConfigError, match="default_sigma"):
-        DockFilter.from_params({"default_sigma_position": 2.0})
+        DockFilter.from_params({"default_sigma_position": 2.0, "max_sigma_position": 1.0})
     f = DockFilter.from_params({"mode": "first_estimate", "init_count": 1, "chi2_threshold": 7})
     assert f.config.chi2_threshold == 7.0 and isinstance(f.config.chi2_threshold, float)
     assert f.config.mode == "first_estimate"
@@ -607,8 +607,9 @@ def far_estimate(t, rng, sigma, dist=8.0):
 def test_far_vague_estimates_start_a_coarse_belief_at_once_with_wide_gates_and_init_chi2():
     rng = np.random.RandomState(4)
     ests = [far_estimate(i * DT, rng, 1.0) for i in range(20)]
-    narrow = DockFilter(FilterConfig())  # sigma 1 m: trace 2 m^2 over the 1 m^2 gate
-    coarse = DockFilter(FilterConfig(init_chi2=7.81, **WIDE_GATES))
+    narrow = DockFilter(FilterConfig(max_sigma_position=1.0, max_position_trace=1.0, init_chi2=0.0))  # trace 2 m^2
+    coarse = DockFilter(FilterConfig(init_chi2=7.81, **WIDE_GATES))  # the shipped gates
+    assert coarse.config == FilterConfig()
     first = None
     for i, e in enumerate(ests):
         narrow.update(i * DT, e)

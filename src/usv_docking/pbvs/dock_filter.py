@@ -259,7 +259,7 @@ class FilterConfig:
                                          lo_open=True)
     init_spread_yaw: float = config_param(0.26, "rad", "yaw agreement for initialisation (15 deg)", 0.0, math.pi,
                                     lo_open=True)
-    init_chi2: float = config_param(0.0, "-", "or agreement within this squared Mahalanobis distance under both "
+    init_chi2: float = config_param(7.81, "-", "or agreement within this squared Mahalanobis distance under both "
                                     "estimates' covariances, so far, vague estimates can start a coarse belief "
                                     "(7.81: 95 %, 3 dof; 0: spreads only)", 0.0, 1e3)
     process_noise_position: float = config_param(1e-3, "m^2/s", "random-walk variance rate of x and y (VIO drift)",
@@ -271,11 +271,11 @@ class FilterConfig:
                                       math.pi, lo_open=True)
     min_sigma_position: float = config_param(0.03, "m", "sigma floor added to x, y of every estimate", 0.0, 10.0)
     min_sigma_yaw: float = config_param(0.01, "rad", "sigma floor added to yaw of every estimate", 0.0, math.pi)
-    max_sigma_position: float = config_param(1.0, "m", "reject an estimate whose x or y sigma exceeds this", 0.0, 100.0,
+    max_sigma_position: float = config_param(3.5, "m", "reject an estimate whose x or y sigma exceeds this", 0.0, 100.0,
                                        lo_open=True)
     max_sigma_yaw: float = config_param(0.35, "rad", "reject an estimate whose yaw sigma exceeds this (20 deg)", 0.0,
                                   2 * math.pi, lo_open=True)
-    max_position_trace: float = config_param(1.0, "m^2", "reject an estimate whose var(x) + var(y) exceeds this", 0.0,
+    max_position_trace: float = config_param(25.0, "m^2", "reject an estimate whose var(x) + var(y) exceeds this", 0.0,
                                        1e4, lo_open=True)
     max_range: float = config_param(15.0, "m", "reject an estimate placing the dock further than this from the boat",
                               0.0, 1e3, lo_open=True)
@@ -285,7 +285,7 @@ class FilterConfig:
                                       "covariance", 0.0, 100.0, lo_open=True)
     max_jump_yaw: float = config_param(0.35, "rad", "reject a yaw this far from the belief (20 deg)", 0.0, math.pi,
                                  lo_open=True)
-    jump_sigmas: float = config_param(0.0, "-", "the jump bounds widen to this many sigmas of the innovation (P + R) "
+    jump_sigmas: float = config_param(3.0, "-", "the jump bounds widen to this many sigmas of the innovation (P + R) "
                                       "where that is larger: a coarse belief or a vague estimate is weighed by the "
                                       "chi2 gate, not refused (0: fixed bounds)", 0.0, 100.0)
     max_estimate_age: float = config_param(1.0, "s", "reject an estimate stamped longer ago than this", 0.0, 60.0,
