@@ -61,10 +61,10 @@ def pbvs_overrides(pairs):
 
 
 def _one(args):
-    start, method, pbvs, ctrl, timeout = args
+    start, method, pbvs, ctrl, timeout, commissioned = args
     from usv_docking.loop.closed_loop import run_start
 
-    return run_start(start, make_model(method), pbvs, ctrl, timeout=timeout)
+    return run_start(start, make_model(method), pbvs, ctrl, timeout=timeout, commissioned=commissioned)
 
 
 def percentile(xs, q):
@@ -146,6 +146,9 @@ def main(argv=None):
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override config/pbvs.yaml (tuning, dev only)")
     p.add_argument("--out", default="docking", help="bench/results/NAME.json [docking]")
+    p.add_argument("--commissioned", action="store_true",
+                   help="give the mixer each varied boat's thrust curve (thrust_expo, reverse_ratio), as the bollard "
+                        "test of docs/commissioning.md measures them")
     a = p.parse_args(argv)
     sets = [s for s in a.sets.split(",") if s]
     if a.overrides and a.out == "docking":
@@ -171,7 +174,7 @@ def main(argv=None):
         starts = start_set(name, a.heldout if name == "heldout" else a.dev)
         per = {}
         for m in methods:
-            jobs = [(s, m, pbvs, ctrl, a.timeout) for s in starts]
+            jobs = [(s, m, pbvs, ctrl, a.timeout, a.commissioned) for s in starts]
             with multiprocessing.get_context("fork").Pool(max(1, a.jobs)) as pool:
                 per[m] = list(tqdm(pool.imap(_one, jobs), total=len(jobs), desc="%s %s" % (name, m), unit="trial"))
         oracle = per.get("oracle")
@@ -193,7 +196,7 @@ def main(argv=None):
         "plants": "dev: the shipped boat; heldout: varied per start (mass +-30 %, thrust linear..quadratic in PWM, "
                   "reverse/forward 0.5-0.8, yaw damping x0.5-2, thruster lag 0.05-0.3 s)",
         "starts": {k: v["starts"] for k, v in results.items()},
-        "overrides": a.overrides,
+        "overrides": a.overrides, "commissioned": a.commissioned,
         "start_sets": results, "machine": machine_description(), "wall_s": time.monotonic() - t0,
         "command": "make bench-loop" + (" BENCH_ARGS='%s'" % " ".join(argv) if argv else ""),
     }

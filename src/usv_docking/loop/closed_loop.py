@@ -257,8 +257,19 @@ def build_simulation(start: Dict, boat=None, world=None) -> Simulation:
 
 
 def run_start(start: Dict, model, pbvs_config=None, controller_config=None, timeout: float = 120.0,
-              keep_path: bool = False) -> Dict:
-    """One start of a start set through :class:`ClosedLoop`; its record (the start's fields included)."""
+              keep_path: bool = False, commissioned: bool = False) -> Dict:
+    """One start of a start set through :class:`ClosedLoop`; its record (the start's fields included).
+
+    ``commissioned``: the mixer is given the varied boat's thrust curve (``thrust_expo`` and
+    ``reverse_ratio``), as the bollard test of docs/commissioning.md measures them; else the
+    controller runs as configured, on a boat it does not know.
+    """
+    if commissioned and start.get("variation"):
+        if controller_config is None:
+            controller_config = load_stack_configs()[1]
+        v = start["variation"]
+        controller_config = controller_config.updated({"thrust_expo": float(v["thrust_expo"]),
+                                                       "reverse_ratio": float(v["reverse_ratio"])})
     loop = ClosedLoop(SimPlant(build_simulation(start)), model, pbvs_config, controller_config,
                       seed=int(start["seed"]), timeout=timeout)
     r = loop.run()
@@ -268,4 +279,5 @@ def run_start(start: Dict, model, pbvs_config=None, controller_config=None, time
     r.update({k: start[k] for k in ("seed", "start", "wind", "current", "variation", "distance", "bearing_deg",
                                     "heading_error_deg") if k in start})
     r["estimator"] = getattr(model, "name", "model")
+    r["commissioned"] = bool(commissioned and start.get("variation"))
     return r
