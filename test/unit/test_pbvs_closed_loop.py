@@ -215,7 +215,7 @@ def test_the_loop_docks_a_plain_start_with_the_image_to_pwm_latency_recorded():
     r, _, _ = run_trial(9, 5.0, 0.0, 0.0, p_outlier=0.0, p_garbage=0.0, settle=0.0)
     assert r["success"], r["phases"]
     assert r["sim_s"] > r["time_to_dock_s"] >= 5.0 / 0.6  # no faster than full speed allows
-    assert r["latency_ms"] and min(r["latency_ms"]) >= 100.0  # the model's 0.1 s latency comes first
+    assert r["latency_ms"] and min(r["latency_ms"]) >= 100.0 - 1e-6  # the model's 0.1 s latency comes first
 
 
 def test_phases_are_visited_in_the_documented_order():
