@@ -170,9 +170,6 @@ supervisor:
   # SEARCH: turn in place (goal yaw search_yaw_step ahead, CCW) until the dock
   # is seen; false: command nothing.
   search_spin: true
-  # ...on the spot where the search began (the controller drives back to it when
-  # wind or current carry the boat off); false: wherever the boat drifts.
-  search_anchor: true
   search_yaw_step: 0.5           # [rad] 29 deg
   # Aborts.
   search_timeout: 120.0          # [s] no dock found (0: never)

@@ -104,28 +104,6 @@ def test_search_turns_in_place_until_the_filter_has_a_belief():
     assert quiet.update(0.1, boat, fs(belief=None)).goal is None
 
 
-def test_search_holds_the_spot_it_began_at_while_the_boat_drifts():
-    s = started()
-    boat = in_dock(-6.0, 1.0, 2.0)
-    s.update(0.1, boat, fs(belief=None))
-    drifted = in_dock(-7.0, 1.8, 2.3)  # wind and current carried it 1.3 m off
-    out = s.update(5.0, drifted, fs(belief=None))
-    assert out.phase == SEARCH
-    assert (out.goal.x, out.goal.y) == pytest.approx((boat.x, boat.y))  # back to where the search began
-    assert math.cos(out.goal.yaw - drifted.yaw - 0.5) == pytest.approx(1.0)  # still turning
-    assert out.distance_error == pytest.approx(math.hypot(1.0, 0.8))
-    free = started(SupervisorConfig(search_anchor=False))
-    free.update(0.1, boat, fs(belief=None))
-    out = free.update(5.0, drifted, fs(belief=None))
-    assert (out.goal.x, out.goal.y) == pytest.approx((drifted.x, drifted.y))
-    # A new search (after a long hold) anchors afresh where it begins.
-    s.update(6.0, drifted, fs())  # dock found: APPROACH
-    s.abort(7.0, "test")
-    s.start(8.0)
-    out = s.update(8.1, drifted, fs(belief=None))
-    assert (out.goal.x, out.goal.y) == pytest.approx((drifted.x, drifted.y))
-
-
 def test_approach_goal_is_the_predock_point_on_the_axis_facing_in():
     s = started()
     out = s.update(1.0, in_dock(-8.0, 3.0, 1.0), fs())

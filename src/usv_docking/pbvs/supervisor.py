@@ -14,11 +14,9 @@ x = -0.75, see :mod:`usv_docking.pbvs.success`):
 
 * IDLE: nothing commanded until :meth:`DockingSupervisor.start`.
 * SEARCH: waiting for the filter's first belief. With ``search_spin`` the goal
-  is a yaw ``search_yaw_step`` ahead of the boat's own, at the spot where the
-  search began (``search_anchor``; else the boat's own position), so the
-  controller turns in place, driving back to the spot when wind or current
-  carry the boat off, until the dock comes into the camera's view; otherwise no
-  goal.
+  is the boat's own position with a yaw ``search_yaw_step`` ahead of its own,
+  so the controller turns in place (no translation) until the dock comes into
+  the camera's view; otherwise no goal.
 * APPROACH: the pre-dock point P = D * (-(0.75 + predock_distance), 0, 0) with
   D's yaw: on the dock's axis, outside the opening, facing in. The controller
   turns toward P and drives there; the goal yaw only matters on arrival.
@@ -115,7 +113,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
-from typing import Any, Deque, Dict, List, Mapping, NamedTuple, Optional, Tuple
+from typing import Any, Deque, Dict, List, Mapping, NamedTuple, Optional
 
 from usv_docking.geometry import Pose2D, wrap_angle
 from usv_docking.pbvs.dock_filter import (
@@ -277,8 +275,6 @@ class SupervisorConfig:
         "that came to rest at the area's stern edge would have no room left for a gust to push it back (the back "
         "wall stops it if the belief puts the goal beyond)", 0.0, 0.5)
     search_spin: bool = config_param(True, "-", "SEARCH turns the boat in place to bring the dock into view")
-    search_anchor: bool = config_param(True, "-", "SEARCH turns on the spot where it began, driving back to it "
-                                       "when wind or current carry the boat off (false: wherever it drifts)")
     search_yaw_step: float = config_param(0.5, "rad", "SEARCH goal yaw this far ahead of the boat's (CCW)", -math.pi,
                                     math.pi)
     search_timeout: float = config_param(120.0, "s", "ABORTED if SEARCH finds no dock this long (0: never)", 0.0, 1e5)
@@ -456,7 +452,6 @@ class DockingSupervisor:
         self._backout_to: Optional[float] = None  # x in D a back-out ends at (None: the commit line)
         self._last_push_x: Optional[float] = None  # where the last push began, x in D
         self._touch_x: Optional[float] = None  # where the last touch put the boat in this final approach, x in D
-        self._search_anchor: Optional[Tuple[float, float]] = None  # (x, y) in W where this search began
         #: Wedge re-localisations since construction.
         self.wedges = 0
         self._wedge_moves = 0  # across-moves in this final approach
@@ -652,7 +647,6 @@ class DockingSupervisor:
         self._last_push_x = None
         self._touch_x = None
         self._wedge_moves = 0
-        self._search_anchor = None
         if phase == ABORTED:
             self._goal = None
 
@@ -690,12 +684,7 @@ class DockingSupervisor:
             self._goal = self._predock(belief)
             return
         if c.search_spin:
-            # Turning on the spot where the search began: wind and current would otherwise carry
-            # the boat away from a dock it has not seen yet (the controller drives back to the spot).
-            if self._search_anchor is None or not c.search_anchor:
-                self._search_anchor = (world_T_base.x, world_T_base.y)
-            ax, ay = self._search_anchor
-            self._goal = Pose2D.make(ax, ay, world_T_base.yaw + c.search_yaw_step)
+            self._goal = Pose2D.make(world_T_base.x, world_T_base.y, world_T_base.yaw + c.search_yaw_step)
             reason = "SEARCH: turning in place, waiting for consistent dock estimates"
         else:
             self._goal = None
