@@ -37,9 +37,12 @@ def execute_dock(goal):
         save()
         dock.set_preempted(DockResult(outcome=DockResult.PREEMPTED, reason="cancelled"))
         return
+    # Each feedback is sent for 1 s at 10 Hz, as pbvs_node does every cycle: the client tracks the goal only
+    # once the server's first status reaches it, and a single feedback sent before that is dropped.
     for phase, name in ((1, "SEARCH"), (2, "APPROACH"), (4, "FINAL")):
-        dock.publish_feedback(DockFeedback(phase=phase, phase_name=name, distance_error=1.0, reason=name.lower()))
-        time.sleep(0.2)
+        for _ in range(10):
+            dock.publish_feedback(DockFeedback(phase=phase, phase_name=name, distance_error=1.0, reason=name.lower()))
+            time.sleep(0.1)
     dock.set_succeeded(DockResult(outcome=DockResult.DOCKED, distance_error=0.05, reason="docked"))
 
 
@@ -47,8 +50,9 @@ def execute_undock(goal):
     seen.append({"action": "undock", "timeout": goal.timeout})
     save()
     for stage in ("astern", "to_predock"):
-        undock.publish_feedback(UndockFeedback(distance=2.0, stage=stage, reason=stage))
-        time.sleep(0.2)
+        for _ in range(10):
+            undock.publish_feedback(UndockFeedback(distance=2.0, stage=stage, reason=stage))
+            time.sleep(0.1)
     undock.set_succeeded(UndockResult(outcome=UndockResult.UNDOCKED, distance=0.3, reason="undocked"))
 
 
