@@ -14,7 +14,9 @@ cancelled Undock goal withdraws the undock goal.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import time
 
 import actionlib
@@ -49,18 +51,27 @@ def run_goal(client, goal, feedback_cb, server: str, connect_timeout: float) -> 
         print("no action server at %s within %.0f s (is pbvs_node running?)" % (server, connect_timeout),
               file=sys.stderr)
         return 2
+    # Ctrl-C only sets a flag: a KeyboardInterrupt raised inside actionlib's wait (between a lock's
+    # acquire and its release) could leave the client's lock held and the cancel below waiting forever.
+    stop = threading.Event()
+    main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, lambda *_: stop.set()) if main else None
     client.send_goal(goal, feedback_cb=feedback_cb)
     try:
         while not client.wait_for_result(rospy.Duration(0.5)):
-            if rospy.is_shutdown():
+            if stop.is_set() or rospy.is_shutdown():
                 break
     except (KeyboardInterrupt, rospy.ROSInterruptException):
         pass
-    if client.get_state() in (GoalStatus.PENDING, GoalStatus.ACTIVE):
-        print("cancelling the goal", flush=True)
-        client.cancel_goal()
-        client.wait_for_result(rospy.Duration(5.0))
-    return 0 if client.get_state() == GoalStatus.SUCCEEDED else 1
+    try:
+        if client.get_state() in (GoalStatus.PENDING, GoalStatus.ACTIVE):
+            print("cancelling the goal", flush=True)
+            client.cancel_goal()
+            client.wait_for_result(rospy.Duration(5.0))
+        return 0 if client.get_state() == GoalStatus.SUCCEEDED else 1
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, old)
 
 
 def _args(argv, description, add):
