@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import statistics
 import sys
@@ -29,6 +28,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "src"))
 
 from usv_docking.hostinfo import machine_description  # noqa: E402
+from usv_docking.nodes.trial import percentile  # noqa: E402  (the ROS bench's, numpy's linear rule)
 
 METHODS = ("oracle", "ndpe_model")
 
@@ -65,15 +65,6 @@ def _one(args):
     from usv_docking.loop.closed_loop import run_start
 
     return run_start(start, make_model(method), pbvs, ctrl, timeout=timeout, commissioned=commissioned)
-
-
-def percentile(xs, q):
-    xs = sorted(xs)
-    if not xs:
-        return None
-    k = (len(xs) - 1) * q / 100.0
-    lo, hi = int(math.floor(k)), int(math.ceil(k))
-    return xs[lo] + (xs[hi] - xs[lo]) * (k - lo)
 
 
 def summarise(trials, oracle=None):
