@@ -140,7 +140,7 @@ class ClosedLoop:
         latencies: List[float] = []
         pending_latency: List[float] = []  # image stamps of estimates fused since the last supervisor cycle
         in_goal: List[float] = []  # ... of those in the last goal, until a control cycle has used it
-        sent, accepted = 0, 0
+        sent = 0
         outcomes: List[Tuple[str, float, str]] = []  # (estimate's model_id, true distance [m], filter outcome)
         core.start(t0)
         wall0 = time.monotonic()
@@ -173,7 +173,6 @@ class ClosedLoop:
                 r = core.on_estimate(now, est)
                 outcomes.append((est.model_id, dist, r.outcome))
                 if r.accepted:
-                    accepted += 1
                     pending_latency.append(est.stamp)
             if now + 1e-9 >= next_pbvs:
                 next_pbvs += self.pbvs_period
