@@ -20,7 +20,8 @@ LISTEN = textwrap.dedent("""
     rospy.init_node("feed_listener")
     rospy.Subscriber("/camera/fisheye1/image_raw", Image,
                      lambda m: got.append((m.header.stamp.to_sec(), hashlib.sha1(m.data).hexdigest(),
-                                           m.width, m.height, m.encoding)), queue_size=100, buff_size=2 ** 26)
+                                           m.width, m.height, m.encoding, m.header.seq)),
+                     queue_size=100, buff_size=2 ** 26)
     deadline = time.monotonic() + 60
     while len(got) < 25 and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -48,8 +49,14 @@ def test_replayed_frames_loop_at_the_set_rate():
     assert all(d > 0.0 for d in gaps), gaps
     assert sum(1 for d in gaps if 0.0149 < d < 0.0201) >= 0.8 * len(gaps), gaps
     assert abs(sorted(gaps)[len(gaps) // 2] - 1.0 / 60.0) < 0.004, gaps
-    assert all(g[2:] == [848, 800, "mono8"] for g in got)
+    assert all(g[2:5] == [848, 800, "mono8"] for g in got)
     # After the first 4 frames (rendered), the stream repeats them: 4 distinct images in a cycle of 4.
+    # The publisher's sequence number places each frame in the cycle, so a frame lost on a loaded box
+    # does not shift the comparison.
     hashes = [g[1] for g in got]
     assert len(set(hashes)) == 4
-    assert all(hashes[i] == hashes[i - 4] for i in range(8, len(hashes)))
+    by_slot: dict = {}
+    for g in got:
+        by_slot.setdefault(g[5] % 4, set()).add(g[1])
+    assert all(len(h) == 1 for h in by_slot.values()), by_slot
+    assert len(by_slot) == 4
