@@ -44,6 +44,8 @@ import yaml
 
 from usv_docking.dataset import store
 from usv_docking.dataset.labels import label_pair
+from usv_docking.dataset.reader import read_meta
+from usv_docking.dataset.schema import IMAGE_RE
 from usv_docking.dataset.store import IMAGES_DIR, LABELS_FILE, META_FILE, DatasetError, SceneMeta, SceneWriter
 from usv_docking.fuzz.core import Report
 from usv_docking.geometry import Pose2D
@@ -79,7 +81,7 @@ class _Case:
         out = set()
         for name in os.listdir(self.images):
             p = os.path.join(self.images, name)
-            if store._IMAGE_RE.match(name) and os.path.isfile(p):
+            if IMAGE_RE.match(name) and os.path.isfile(p):
                 with open(p, "rb") as f:
                     if f.read() != self.pristine.get(name):
                         out.add(name)
@@ -271,7 +273,7 @@ def _cli(args: List[str]) -> int:
 
 def _meta_readable(scene: str) -> bool:
     try:
-        store._read_meta(scene)
+        read_meta(scene)
     except DatasetError:
         return False
     return True
