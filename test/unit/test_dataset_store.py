@@ -6,11 +6,14 @@ import math
 import multiprocessing
 import os
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
 import time
+import zlib
 
+import cv2
 import numpy as np
 import pytest
 from test_dataset_fixtures import DOCK, SMALL_H, SMALL_W, make_image, make_meta, make_pair, write_scene
@@ -42,42 +45,69 @@ SRC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "src"
 def test_png_round_trip_is_lossless_and_deterministic(shape):
     rs = np.random.RandomState(1)
     for img in (rs.randint(0, 256, shape).astype(np.uint8), make_image(rs, *shape)):
-        data = encode_png(img)
-        assert data.startswith(b"\x89PNG\r\n\x1a\n")
-        assert np.array_equal(decode_png(data), img)
-        assert encode_png(img.copy()) == data
+        for level in (0, 1, 6, 9):
+            data = encode_png(img, level)
+            assert data.startswith(b"\x89PNG\r\n\x1a\n")
+            assert np.array_equal(decode_png(data), img)
+            assert encode_png(img.copy(), level) == data
 
 
-def test_png_decoder_handles_average_and_paeth_rows():
-    # Hand-build a PNG using filter types 3 and 4 (our encoder never emits them; other tools do).
-    import struct
-    import zlib
+def _chunk(tag, body):
+    return struct.pack(">I", len(body)) + tag + body + struct.pack(">I", zlib.crc32(tag + body) & 0xFFFFFFFF)
 
-    img = np.array([[10, 20, 30], [40, 50, 60], [5, 250, 7]], dtype=np.uint8)
-    rows = [bytes([0]) + img[0].tobytes()]
-    # Average on row 1: pred = (left + up) // 2.
-    r1 = []
-    for x in range(3):
-        left = int(img[1, x - 1]) if x else 0
-        r1.append((int(img[1, x]) - (left + int(img[0, x])) // 2) & 255)
-    rows.append(bytes([3] + r1))
-    r2 = []
-    for x in range(3):
-        a = int(img[2, x - 1]) if x else 0
-        b = int(img[1, x])
-        c = int(img[1, x - 1]) if x else 0
-        p = a + b - c
-        pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
-        pred = a if pa <= pb and pa <= pc else (b if pb <= pc else c)
-        r2.append((int(img[2, x]) - pred) & 255)
-    rows.append(bytes([4] + r2))
 
-    def chunk(tag, body):
-        return struct.pack(">I", len(body)) + tag + body + struct.pack(">I", zlib.crc32(tag + body) & 0xFFFFFFFF)
+def _paeth(a, b, c):
+    p = a + b - c
+    pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+    return a if pa <= pb and pa <= pc else (b if pb <= pc else c)
 
-    png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 3, 3, 8, 0, 0, 0, 0))
-    png += chunk(b"IDAT", zlib.compress(b"".join(rows))) + chunk(b"IEND", b"")
-    assert np.array_equal(decode_png(png), img)
+
+def png_by_hand(img, filters, idat_size=None):
+    """An 8-bit grey PNG of ``img`` built from the specification: row r gets filter ``filters[r % len(filters)]``.
+
+    Filters 0-2 in one IDAT chunk are what this package's writer made before it used OpenCV;
+    3 (Average), 4 (Paeth) and several IDAT chunks are what other tools write.
+    """
+    h, w = img.shape
+    rows = []
+    for r in range(h):
+        ftype = filters[r % len(filters)]
+        out = [ftype]
+        for x in range(w):
+            a = int(img[r, x - 1]) if x else 0
+            b = int(img[r - 1, x]) if r else 0
+            c = int(img[r - 1, x - 1]) if r and x else 0
+            pred = (0, a, b, (a + b) // 2, _paeth(a, b, c))[ftype]
+            out.append((int(img[r, x]) - pred) & 255)
+        rows.append(bytes(out))
+    data = zlib.compress(b"".join(rows), 6)
+    size = idat_size or len(data)
+    idat = b"".join(_chunk(b"IDAT", data[i : i + size]) for i in range(0, len(data), size))
+    ihdr = _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+    return b"\x89PNG\r\n\x1a\n" + ihdr + idat + _chunk(b"IEND", b"")
+
+
+@pytest.mark.parametrize("filters, idat_size", [((0, 1, 2), None), ((3, 4), None), ((0, 1, 2, 3, 4), 97)])
+def test_png_decoder_reads_every_row_filter_and_split_data(filters, idat_size):
+    img = make_image(np.random.RandomState(2), 13, 17)
+    img[0, :3] = (0, 255, 5)  # wrap-around in the residuals
+    assert np.array_equal(decode_png(png_by_hand(img, filters, idat_size)), img)
+
+
+def test_scenes_written_before_the_opencv_codec_still_read_and_verify(tmp_path, capsys):
+    # The former writer's files: rows filtered None, Sub or Up, the pixel data in one IDAT chunk.
+    root = str(tmp_path / "data")
+    path = os.path.join(root, "scene_000")
+    _pairs, images = write_scene(path, 4, seed=4)
+    for i, img in enumerate(images):
+        with open(os.path.join(path, "images", "%06d.png" % i), "wb") as f:
+            f.write(png_by_hand(img, (0, 1, 2)))
+    scene = load_scene(path, verify_images=True)
+    assert scene.issues == [] and len(scene) == 4
+    for rec, img in zip(scene.records, images):
+        assert np.array_equal(store.read_png(scene.image_path(rec)), img)
+    assert store.main([root]) == 0
+    assert "total: 4 rows, 0 issues" in capsys.readouterr().out
 
 
 def test_png_decoder_rejects_damage():
@@ -91,7 +121,33 @@ def test_png_decoder_rejects_damage():
     with pytest.raises(DatasetError):
         decode_png(b"GIF89a")
     with pytest.raises(DatasetError):
+        decode_png(b"")
+    with pytest.raises(DatasetError):
         encode_png(np.zeros((4, 4, 3), np.uint8))
+    with pytest.raises(DatasetError):
+        encode_png(np.zeros((4, 4), np.uint8), level=10)
+
+
+def _png_with_idat(width, height, idat):
+    ihdr = _chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0))
+    return b"\x89PNG\r\n\x1a\n" + ihdr + _chunk(b"IDAT", idat) + _chunk(b"IEND", b"")
+
+
+def test_png_decoder_rejects_whole_files_that_do_not_decode():
+    # Every chunk's CRC is right, but what they hold is not an image of the size they say.
+    for png in (
+        _png_with_idat(4, 4, b"not deflate data"),
+        _png_with_idat(4, 4, zlib.compress(b"\0" * 10)),  # fewer rows than the header says
+        _png_with_idat(60000, 60000, zlib.compress(b"\0" * 1000)),  # 3.6 GB claimed: refused before allocating
+    ):
+        with pytest.raises(DatasetError):
+            decode_png(png)
+    # Other flavours of PNG than 8-bit grey.
+    for other in (np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), np.uint16)):
+        ok, buf = cv2.imencode(".png", other)
+        assert ok
+        with pytest.raises(DatasetError, match="unsupported"):
+            decode_png(buf.tobytes())
 
 
 # --------------------------------------------------------------------- writer and reader

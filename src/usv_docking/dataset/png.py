@@ -1,12 +1,22 @@
-"""Lossless 8-bit grey PNG of the dataset's images: encode, decode, check a file without decoding it."""
+"""Lossless 8-bit grey PNG of the dataset's images: OpenCV's codec, and a check of a file without decoding it.
+
+Encoding and decoding are OpenCV's (``cv2.imencode`` / ``cv2.imdecode``, libpng
+inside), the codec training reads the same files with (``cv2.imread``).
+Before a buffer reaches libpng, :func:`decode_png` walks its chunks (the
+signature, every chunk's length and CRC, the IHDR, an IEND), so a truncated
+or corrupted file is one :class:`~usv_docking.dataset.schema.DatasetError`
+saying what is wrong, not a ``None`` from OpenCV and a libpng line on stderr.
+:func:`check_png_file` reads only a file's header and tail (microseconds).
+"""
 
 from __future__ import annotations
 
 import os
 import struct
 import zlib
-from typing import List, Optional, Tuple
+from typing import Optional, Tuple
 
+import cv2
 import numpy as np
 
 from usv_docking.dataset.schema import DatasetError
@@ -20,81 +30,47 @@ __all__ = [
     "verify_png_file",
 ]
 
-#: zlib level of the logger's PNGs: 1 costs ~9 ms per 848x800 image and is within 3 % of level 6's size.
+#: zlib level of the logger's PNGs (0-9); 1 is OpenCV's fast setting, see :func:`encode_png`.
 DEFAULT_PNG_LEVEL = 1
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-
-
-def _png_chunk(tag: bytes, body: bytes) -> bytes:
-    return struct.pack(">I", len(body)) + tag + body + struct.pack(">I", zlib.crc32(tag + body) & 0xFFFFFFFF)
+_IEND_CHUNK = b"\x00\x00\x00\x00IEND\xaeB`\x82"  # length 0, tag, CRC-32 of b"IEND"
+#: deflate expands at most ~1032:1, so more pixels than this many per byte of IDAT cannot be
+#: there: such a header is refused before libpng allocates the image it claims.
+_MAX_DEFLATE_RATIO = 1100
 
 
 def encode_png(image: np.ndarray, level: int = DEFAULT_PNG_LEVEL) -> bytes:
-    """Lossless 8-bit grey PNG of a 2-D uint8 array.
+    """Lossless 8-bit grey PNG of a 2-D uint8 array (``cv2.imencode``).
 
-    Each row gets the None, Sub or Up filter, whichever has the smallest sum of
-    absolute residuals (libpng's heuristic without Average/Paeth, vectorised).
-    Deterministic: the same image and level give the same bytes everywhere.
+    ``level`` 1, the default, is OpenCV's speed setting (``imencode`` without
+    parameters): zlib level 1 with the RLE strategy and every row Sub-filtered,
+    the fastest of the settings tried and smaller than level 6 on camera
+    images. Levels 0 and 2-9 are that zlib level with libpng's adaptive row
+    filters. Deterministic: the same image and level give the same bytes
+    (OpenCV 4.2, the boat's, and 4.10 write identical files).
     """
-    img = np.ascontiguousarray(image)
+    img = np.asarray(image)
     if img.ndim != 2 or img.dtype != np.uint8:
         raise DatasetError("encode_png needs a 2-D uint8 image, got %s %s" % (img.dtype, img.shape))
-    h, w = img.shape
-    if h == 0 or w == 0:
+    if img.shape[0] == 0 or img.shape[1] == 0:
         raise DatasetError("cannot encode an empty image")
-    sub = np.empty_like(img)
-    sub[:, 0] = img[:, 0]
-    np.subtract(img[:, 1:], img[:, :-1], out=sub[:, 1:])  # uint8 arithmetic wraps mod 256, as PNG wants
-    up = np.empty_like(img)
-    up[0] = img[0]
-    np.subtract(img[1:], img[:-1], out=up[1:])
-    scores = np.stack([np.abs(a.view(np.int8).astype(np.int32)).sum(axis=1) for a in (img, sub, up)])
-    ftype = np.argmin(scores, axis=0).astype(np.uint8)
-    rows = np.empty((h, w + 1), dtype=np.uint8)
-    rows[:, 0] = ftype
-    sel = ftype[:, None]
-    rows[:, 1:] = np.where(sel == 0, img, np.where(sel == 1, sub, up))
-    ihdr = struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0)
-    return b"".join(
-        (
-            _PNG_SIGNATURE,
-            _png_chunk(b"IHDR", ihdr),
-            _png_chunk(b"IDAT", zlib.compress(rows.tobytes(), level)),
-            _png_chunk(b"IEND", b""),
-        )
-    )
+    if isinstance(level, bool) or not isinstance(level, (int, np.integer)) or not 0 <= level <= 9:
+        raise DatasetError("PNG level must be an integer 0-9, got %r" % (level,))
+    params = [] if level == 1 else [cv2.IMWRITE_PNG_COMPRESSION, int(level)]
+    ok, buf = cv2.imencode(".png", img, params)
+    if not ok:
+        raise DatasetError("cv2.imencode could not encode a %dx%d image" % (img.shape[1], img.shape[0]))
+    return buf.tobytes()
 
 
-def _unfilter_slow(ftype: int, line: np.ndarray, prev: np.ndarray) -> np.ndarray:
-    # Average and Paeth depend on the reconstructed left neighbour: a per-pixel loop.
-    # Our writer never emits them; this is for PNGs written by other tools.
-    out = [0] * len(line)
-    for x in range(len(line)):
-        a = out[x - 1] if x > 0 else 0
-        b = int(prev[x])
-        if ftype == 3:
-            pred = (a + b) // 2
-        else:
-            c = int(prev[x - 1]) if x > 0 else 0
-            p = a + b - c
-            pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
-            pred = a if (pa <= pb and pa <= pc) else (b if pb <= pc else c)
-        out[x] = (int(line[x]) + pred) & 0xFF
-    return np.array(out, dtype=np.uint8)
-
-
-def decode_png(data: bytes) -> np.ndarray:
-    """Decode an 8-bit grey, non-interlaced PNG into a (height, width) uint8 array.
-
-    Checks every chunk's CRC, so a truncated or corrupted file raises
-    :class:`DatasetError`; so does any other PNG flavour (colour, 16-bit).
-    """
+def _walk_chunks(data: bytes) -> Tuple[int, int]:
+    """(width, height) of an 8-bit grey, non-interlaced PNG whose chunks are whole; else :class:`DatasetError`."""
     if not data.startswith(_PNG_SIGNATURE):
         raise DatasetError("not a PNG file")
     pos, n = len(_PNG_SIGNATURE), len(data)
     ihdr: Optional[Tuple[int, ...]] = None
-    idat: List[bytes] = []
+    idat_bytes = 0
     while True:
         if pos + 12 > n:
             raise DatasetError("truncated PNG (no IEND chunk)")
@@ -102,17 +78,16 @@ def decode_png(data: bytes) -> np.ndarray:
         end = pos + 8 + length
         if end + 4 > n:
             raise DatasetError("truncated PNG (chunk %r)" % tag)
-        body = data[pos + 8 : end]
         (crc,) = struct.unpack(">I", data[end : end + 4])
-        if zlib.crc32(tag + body) & 0xFFFFFFFF != crc:
+        if zlib.crc32(data[pos + 4 : end]) & 0xFFFFFFFF != crc:
             raise DatasetError("PNG chunk %r has a bad CRC" % tag)
-        pos = end + 4
-        if tag == b"IHDR":
-            ihdr = struct.unpack(">IIBBBBB", body)
+        if tag == b"IHDR" and length == 13:
+            ihdr = struct.unpack(">IIBBBBB", data[pos + 8 : end])
         elif tag == b"IDAT":
-            idat.append(body)
+            idat_bytes += length
         elif tag == b"IEND":
             break
+        pos = end + 4
     if ihdr is None:
         raise DatasetError("PNG has no IHDR chunk")
     w, h, depth, ctype, _comp, _filt, interlace = ihdr
@@ -120,29 +95,28 @@ def decode_png(data: bytes) -> np.ndarray:
         raise DatasetError(
             "unsupported PNG: bit depth %d, colour type %d, interlace %d (want 8, 0, 0)" % (depth, ctype, interlace)
         )
+    if w == 0 or h == 0 or h * (w + 1) > _MAX_DEFLATE_RATIO * idat_bytes:
+        raise DatasetError("PNG says %dx%d, more than its %d bytes of image data can hold" % (w, h, idat_bytes))
+    return w, h
+
+
+def decode_png(data: bytes) -> np.ndarray:
+    """Decode an 8-bit grey, non-interlaced PNG into a (height, width) uint8 array (``cv2.imdecode``).
+
+    Checks every chunk's CRC first, so a truncated or corrupted file raises
+    :class:`~usv_docking.dataset.schema.DatasetError`; so does any other PNG
+    flavour (colour, 16-bit) and pixel data that does not inflate.
+    """
+    w, h = _walk_chunks(data)
     try:
-        raw = zlib.decompress(b"".join(idat))
-    except zlib.error as e:
-        raise DatasetError("PNG data does not decompress: %s" % e) from e
-    if len(raw) != h * (w + 1):
-        raise DatasetError("PNG data has %d bytes, expected %d" % (len(raw), h * (w + 1)))
-    rows = np.frombuffer(raw, dtype=np.uint8).reshape(h, w + 1)
-    out = np.empty((h, w), dtype=np.uint8)
-    prev = np.zeros(w, dtype=np.uint8)
-    for r in range(h):
-        ftype, line = int(rows[r, 0]), rows[r, 1:]
-        if ftype == 0:
-            out[r] = line
-        elif ftype == 1:
-            out[r] = np.cumsum(line, dtype=np.uint8)  # wraps mod 256
-        elif ftype == 2:
-            np.add(line, prev, out=out[r])
-        elif ftype in (3, 4):
-            out[r] = _unfilter_slow(ftype, line, prev)
-        else:
-            raise DatasetError("PNG row %d has unknown filter type %d" % (r, ftype))
-        prev = out[r]
-    return out
+        img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error as e:
+        raise DatasetError("PNG does not decode: %s" % str(e).strip()) from e
+    if img is None:
+        raise DatasetError("PNG pixel data does not decode (libpng's reason is on stderr)")
+    if img.dtype != np.uint8 or img.shape != (h, w):
+        raise DatasetError("PNG decoded to %s %s, its header says %dx%d 8-bit grey" % (img.dtype, img.shape, w, h))
+    return img
 
 
 def read_png(path: str) -> np.ndarray:
@@ -151,7 +125,6 @@ def read_png(path: str) -> np.ndarray:
         return decode_png(f.read())
 
 
-_IEND_CHUNK = _png_chunk(b"IEND", b"")
 #: How far from the end of a PNG its IEND chunk may sit (other tools may append a few bytes).
 _IEND_SEARCH = 1024
 
@@ -196,9 +169,7 @@ def check_png_file(path: str, width: Optional[int] = None, height: Optional[int]
 def verify_png_file(path: str, width: Optional[int] = None, height: Optional[int] = None) -> Optional[str]:
     """:func:`check_png_file`, then decode it all (every chunk's CRC, the pixel data): why it is bad, or None.
 
-    About 10-15 ms per 848x800 image with :func:`decode_png`; OpenCV's
-    ``imdecode`` measured about as fast (11 against 14 ms on a busy host),
-    not worth a dependency the boat's Python lacks.
+    A few ms per 848x800 image (:func:`decode_png`).
     """
     why = check_png_file(path, width, height)
     if why is not None:
