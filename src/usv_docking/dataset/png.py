@@ -35,6 +35,8 @@ DEFAULT_PNG_LEVEL = 1
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _IEND_CHUNK = b"\x00\x00\x00\x00IEND\xaeB`\x82"  # length 0, tag, CRC-32 of b"IEND"
+#: How far from the end of a PNG its IEND chunk may sit (other tools may append a few bytes).
+_IEND_SEARCH = 1024
 #: deflate expands at most ~1032:1, so more pixels than this many per byte of IDAT cannot be
 #: there: such a header is refused before libpng allocates the image it claims.
 _MAX_DEFLATE_RATIO = 1100
@@ -123,10 +125,6 @@ def read_png(path: str) -> np.ndarray:
     """:func:`decode_png` of a file."""
     with open(path, "rb") as f:
         return decode_png(f.read())
-
-
-#: How far from the end of a PNG its IEND chunk may sit (other tools may append a few bytes).
-_IEND_SEARCH = 1024
 
 
 def check_png_file(path: str, width: Optional[int] = None, height: Optional[int] = None) -> Optional[str]:
