@@ -69,22 +69,6 @@ filter:
   # the belief (seen with the NDPE turning at the pre-dock point).
   recover_max_sigma_position: 0.35  # [m] on x or y (covariance floor included)
   recover_max_sigma_yaw: 0.12       # [rad] 6.9 deg
-  # Consensus: the NDPE is too noisy for that tight agreement, and a belief
-  # initialised 45 deg off stayed so for 40 s (bench seed 105). Over the last
-  # consensus_window, of the estimates that faced the dock (bearing within
-  # consensus_max_bearing, range >= consensus_min_range, sigmas within the
-  # consensus_max_sigma_*): if at least consensus_count are there, at least
-  # consensus_reject_fraction were rejected (jump or chi2), and at least
-  # consensus_agree_fraction lie within init_spread_* of their median, the belief
-  # is re-initialised from those. consensus_window 0 turns the rule off.
-  consensus_window: 3.0             # [s]
-  consensus_count: 15               # [-]
-  consensus_max_bearing: 0.5        # [rad] 29 deg off the bow
-  consensus_min_range: 2.0          # [m] closer, the NDPE reads the range 0.3-0.8 m long on every frame
-  consensus_max_sigma_position: 0.6 # [m]
-  consensus_max_sigma_yaw: 0.21     # [rad] 12 deg
-  consensus_reject_fraction: 0.8    # [-]
-  consensus_agree_fraction: 0.6     # [-]
 
 supervisor:
   # Pre-dock point P on the dock axis, this far outside the opening (x = -0.75
@@ -104,56 +88,29 @@ supervisor:
   # the cross-track error (at most max), so a crosswind is crabbed against.
   final_cross_track_ki: 0.1      # [1/s] 0: pure pursuit
   final_cross_track_max: 0.4     # [m]
-  # FINAL -> APPROACH if, before the commit line, the boat is this far off the
-  # axis or this far off the dock's heading for final_misalign_time.
+  # TRACK leaves when the boat is this far off the axis or this far off the
+  # dock's heading for final_misalign_time: to APPROACH before the commit line,
+  # to BACK_OUT past it (all the way in).
   final_max_lateral: 0.55        # [m]
   final_max_heading: 0.7         # [rad] 40 deg
   final_misalign_time: 0.5       # [s]
   # The last metres run on VIO: within this of D (in FINAL and DOCKED) the dock
-  # belief is frozen. Close up the camera sees only part of the dock and the NDPE
-  # is at its worst (0.6-1 m forward bias inside the dock), while VIO drifts
-  # centimetres over 2.5 m. 0: never freeze.
+  # belief is frozen. Close up the camera sees only part of the dock, while VIO
+  # drifts centimetres over 2.5 m. 0: never freeze.
   final_freeze_distance: 2.5     # [m]
   turn_clearance: 0.1            # [m] commit line = mouth - turning radius (0.674 m) - this
-  # FINAL and DOCKED hold still (goal = own pose) while this many consecutive
-  # estimates are rejected: the belief may be wrong and the blocks are close.
+  # TRACK -> HOLD (goal = own pose), and DOCKED holds still, while this many
+  # consecutive estimates are rejected: the belief may be wrong, the blocks are close.
   final_pause_rejections: 3      # [-] 0: never
-  # Stalls on the frozen belief past the commit line: less than stall_progress
-  # along the axis in stall_time. With at most touch_max_to_go left it pushes in
-  # (goal touch_push_distance ahead); no progress in touch_push_time either, the
-  # hull rests on the back wall, and the frozen belief is moved to where that
-  # puts the dock (the NDPE reads a close dock 0.3-0.5 m too far). Further out
-  # it is wedged at the mouth: it backs out astern (goal backout_distance
-  # behind), or after backout_timeout resumes the final approach.
+  # A stall past the commit line (less than stall_progress along the axis in
+  # stall_time, not docked): BACK_OUT astern (goal backout_distance behind the
+  # boat) to the commit line, then APPROACH again; a back-out that has not got
+  # there in backout_timeout approaches again from where it is. A stall never
+  # moves the dock belief.
   stall_time: 3.0                # [s] 0: never
   stall_progress: 0.03           # [m]
-  touch_max_to_go: 0.6           # [m]
-  touch_push_distance: 0.5       # [m]
-  touch_push_time: 3.0           # [s]
   backout_distance: 0.15         # [m] < the controller's arrival_radius (0.2 m), so it creeps astern
   backout_timeout: 30.0          # [s]
-  # Wedged at the mouth, the hull rests on an arm's tip: with the bow turned at
-  # least wedge_side_yaw, on the arm it turns toward (a side); turned less, on the
-  # arm of the side it is believed offset to (its bow corner). The frozen belief
-  # is moved across to put it there, the boat backs out backout_clearance and
-  # goes in again. Turned less and within wedge_min_offset of the axis, the side
-  # cannot be told: back out to the commit line and approach again.
-  backout_clearance: 0.3         # [m]
-  wedge_side_yaw: 0.21           # [rad] 12 deg
-  wedge_min_offset: 0.05         # [m]
-  # Wedged again after wedge_moves_max such moves in one final approach, the
-  # hull may be on an arm's tip from outside: back out to the commit line and
-  # approach again.
-  wedge_moves_max: 1             # [-]
-  # A stall within touch_repeat_window of where the last push began is a touch
-  # at once: a hull that turns a little on the back wall when pushed, then
-  # settles back, makes "progress" on every push.
-  touch_repeat_window: 0.1       # [m]
-  # A touch puts a hull believed beside the arms back between them, with
-  # touch_lateral_inset to spare (on the area's edge the footprint check is a
-  # coin toss). A stall further out than where the last touch put the boat is
-  # not another touch: the back wall cannot be in two places.
-  touch_lateral_inset: 0.05      # [m]
   # DOCKED: footprint inside the area with docked_margin to spare and heading
   # error below docked_heading_tol, continuously for docked_dwell.
   docked_margin: 0.0             # [m] the trials' rule (footprint fully inside); in the simulator the bow settles 2 cm off the back wall

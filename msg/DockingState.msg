@@ -15,6 +15,11 @@ uint8 PHASE_DOCKED=5    # inside the docking area; thrust neutral
 uint8 PHASE_ABORTED=6   # stopped; `reason` says why
 uint8 phase
 
+# The supervisor's state (docs/pbvs.md, "The state machine"): the phase's name, or within
+# FINAL one of TRACK (in along the axis), HOLD (estimates rejected: holding still) and
+# BACK_OUT (astern to the commit line).
+string state
+
 # Filtered dock pose W_T_D in the world frame (x, y [m], theta [rad]).
 geometry_msgs/Pose2D dock
 
@@ -30,13 +35,11 @@ float64 heading_error
 uint32 accepted_estimates
 uint32 rejected_estimates
 
-# How often the recovery rules fired since start (docs/pbvs.md, "Stalls"): wedged at the
-# mouth, backing out; stalled near the back wall, pushing in; taken as touching the back
-# wall (the dock belief moved there); FINAL sent back to APPROACH; (re)searches for the
-# dock, the first included.
+# How often the supervisor, since start, backed out (TRACK -> BACK_OUT), held still
+# (TRACK -> HOLD), went back to APPROACH from FINAL, and (re)searched for the dock (the
+# first search included).
 uint32 back_outs
-uint32 push_ins
-uint32 touches
+uint32 holds
 uint32 reapproaches
 uint32 searches
 

@@ -355,18 +355,6 @@ def test_configuration_errors_are_clear():
     assert f.config.mode == "first_estimate"
 
 
-def test_only_a_belief_frozen_by_the_caller_can_be_relocated():
-    f, rng, t = initialised_filter()
-    before = f.belief
-    moved = Pose2D.make(before.x + 0.3, before.y, before.yaw)
-    assert not f.relocate(moved, "touch") and f.belief == before  # live: the estimates rule
-    f.set_frozen(True, t)
-    assert f.relocate(moved, "touching the back wall")
-    s = f.state(t)
-    assert s.belief == pytest.approx(moved) and s.frozen and "relocated: touching" in s.last_reason
-    assert DockFilter().relocate(moved, "x") is False  # nothing to move before initialisation
-
-
 def test_frozen_by_the_caller_ignores_estimates_and_never_goes_stale():
     f, rng, t = initialised_filter()
     before = f.belief
@@ -382,80 +370,19 @@ def test_frozen_by_the_caller_ignores_estimates_and_never_goes_stale():
     assert f.update(t + 0.6, estimate(t + 0.6, rng)).accepted
 
 
-# --------------------------------------------------------------------------- consensus
-
-
-def noisy_estimate(t, rng, boat=None, sigma_pos=0.15, sigma_yaw_deg=8.0, offset=(0.0, 0.0, 0.0)):
-    """An estimate as noisy as the NDPE at 3-4 m, and as unsure of itself (sigma 0.3 m, 9 deg): too unsure
-    for the tight recovery rule, sure enough for the consensus."""
-    boat = boat if boat is not None else boat_at(t)
-    target = Pose2D.make(DOCK.x + offset[0], DOCK.y + offset[1], DOCK.yaw + offset[2])
-    rel = relative_pose(boat, target)
-    rel = Pose2D.make(rel.x + rng.normal(0, sigma_pos), rel.y + rng.normal(0, sigma_pos),
-                      rel.yaw + rng.normal(0, math.radians(sigma_yaw_deg)))
-    cov = (0.3 ** 2, 0.0, 0.0, 0.0, 0.3 ** 2, 0.0, 0.0, 0.0, math.radians(9.0) ** 2)
-    return DockEstimate(t, rel, boat.compose(rel), cov)
-
-
-def wrong_belief_filter(yaw_off_deg=45.0, config=None):
-    """A belief initialised 45 deg off in yaw (three estimates that agreed on the wrong dock)."""
-    yaw_off = math.radians(yaw_off_deg)
-    f = DockFilter(config)
-    for i in range(3):
-        f.update(i * DT, estimate(i * DT, offset=(0.0, 0.0, yaw_off)))
-    assert f.initialised and abs(f.belief.yaw - DOCK.yaw - yaw_off) < 1e-6
-    return f, 3 * DT
-
-
-def test_consensus_reinitialises_a_belief_wrong_in_yaw_from_noisy_estimates():
-    # Seed 105 of a bench-docking run: the belief started 45 deg off, 1,027 estimates were rejected
-    # against 140 accepted, none agreed tightly enough to recover, and it docked 22 deg off.
-    f, t = wrong_belief_filter()
-    rng = np.random.RandomState(3)
-    outcomes = []
-    for _ in range(40):
-        outcomes.append(f.update(t, noisy_estimate(t, rng)))
+def test_first_estimate_mode_freezes_with_the_same_flag_and_a_thaw_does_not_undo_it():
+    f = DockFilter(FilterConfig(mode="first_estimate", init_count=1))
+    rng = np.random.RandomState(2)
+    assert f.update(0.0, estimate(0.0, rng)).outcome == "initialised"
+    first = f.belief
+    assert f.state(0.0).frozen
+    f.set_frozen(False, 0.1)  # what the supervisor asks outside its final approach
+    t = 0.1
+    for _ in range(40):  # 4 s of estimates 1 m off: ignored, never stale, never held
+        assert f.update(t, estimate(t, rng, offset=(1.0, 0.0, 0.0))).outcome == "ignored"
         t += DT
-    reinit = [u for u in outcomes if u.outcome == "reinitialised"]
-    assert len(reinit) == 1 and "facing estimates" in reinit[0].detail, [u.detail for u in outcomes]
-    cfg = f.config
-    assert outcomes.index(reinit[0]) + 1 >= cfg.consensus_count  # not before the window has enough
     s = f.state(t)
-    assert abs(math.degrees(s.belief.yaw - DOCK.yaw)) < 5.0
-    assert math.hypot(s.belief.x - DOCK.x, s.belief.y - DOCK.y) < 0.2
-    # Without the rule (consensus_window 0) the same stream never recovers: the tight rule needs sure estimates.
-    g, t = wrong_belief_filter(config=FilterConfig(consensus_window=0.0))
-    rng = np.random.RandomState(3)
-    for _ in range(40):
-        g.update(t, noisy_estimate(t, rng))
-        t += DT
-    assert g.reinitialisations == 0 and abs(math.degrees(g.belief.yaw - DOCK.yaw)) > 25.0
-
-
-def test_consensus_leaves_a_right_belief_alone_under_noise_and_outliers():
-    f, _rng, t = initialised_filter()
-    before_reinit = f.reinitialisations
-    rng = np.random.RandomState(5)
-    for i in range(300):
-        # NDPE-like noise (10 deg) and every third estimate an outlier 30 deg to one side or the other.
-        off = (0.0, 0.0, math.radians(30.0) * (1 if i % 2 else -1)) if i % 3 == 0 else (0.0, 0.0, 0.0)
-        f.update(t, noisy_estimate(t, rng, sigma_yaw_deg=10.0, offset=off))
-        t += DT
-    assert f.reinitialisations == before_reinit
-    assert abs(math.degrees(f.belief.yaw - DOCK.yaw)) < 5.0
-
-
-def test_consensus_ignores_estimates_off_the_bow_or_close_up():
-    # The same stream as the first consensus test, but the dock 60 deg off the bow (at the edge of the
-    # fisheye, where the NDPE is consistently wrong), then with the boat 1.5 m off the dock (where it
-    # reads the range long on every frame): neither moves the belief.
-    for boat in (DOCK.compose(Pose2D.make(-3.5, 0.0, math.radians(-60.0))), DOCK.compose(Pose2D.make(-1.5, 0.0, 0.0))):
-        f, t = wrong_belief_filter()
-        rng = np.random.RandomState(3)
-        for _ in range(60):
-            assert f.update(t, noisy_estimate(t, rng, boat=boat)).outcome != "reinitialised"
-            t += DT
-        assert f.reinitialisations == 0
+    assert s.frozen and not s.holding and s.belief == first
 
 
 # --------------------------------------------------------------------- bad input never poisons the filter

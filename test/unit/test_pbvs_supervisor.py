@@ -19,7 +19,6 @@ from usv_docking.pbvs.dock_filter import (
     PbvsConfigError,
     describe_config,
 )
-from usv_docking.pbvs.success import forward_extent, lateral_half_extent
 from usv_docking.pbvs.supervisor import (
     ABORTED,
     ALIGN,
@@ -180,25 +179,38 @@ def test_final_falls_back_to_approach_when_misaligned_before_the_commit_line():
     assert s.update(t + 1.1, in_dock(P_X, 0.0, 0.0), fs()).phase == FINAL
 
 
-def test_final_does_not_fall_back_once_committed():
+def test_final_misaligned_past_the_commit_line_backs_out_then_approaches_again():
+    # A cross-current carrying the hull sideways past the commit line (out through an arm where
+    # the walls are not solid): TRACK does not carry on regardless, it backs out astern first.
     s = started()
     t = to_final(s)
-    for k in range(20):
-        out = s.update(t + 0.1 * k, in_dock(-1.6, 0.6, 0.0), fs())
-        assert out.phase == FINAL
-    assert "committed" in out.reason
+    out = s.update(t + 0.1, in_dock(-1.6, 0.6, 0.0), fs())
+    assert out.state == "TRACK" and "committed" in out.reason  # must last final_misalign_time
+    out = s.update(t + 0.7, in_dock(-1.6, 0.6, 0.0), fs())
+    assert out.phase == FINAL and out.state == "BACK_OUT" and "misaligned" in out.reason
+    # Astern along its own heading, inside the arrival radius.
+    assert local(out.goal) == pytest.approx((-1.6 - s.config.backout_distance, 0.6, 0.0), abs=1e-9)
+    out = s.update(t + 0.8, in_dock(-1.8, 0.6, 0.0), fs())
+    assert out.state == "BACK_OUT"
+    out = s.update(t + 5.0, in_dock(s.commit_x - 0.01, 0.6, 0.0), fs())
+    assert out.phase == APPROACH and local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)
+    assert s.rule_counts["back_outs"] == 1 and s.rule_counts["reapproaches"] == 1
 
 
-def test_final_pauses_while_estimates_are_rejected():
+def test_final_holds_still_while_estimates_are_rejected():
     s = started()
     t = to_final(s)
     boat = in_dock(-2.0, 0.1, 0.0)
     out = s.update(t + 0.1, boat, fs(rejections=3))
-    assert out.phase == FINAL and "paused" in out.reason
+    assert out.phase == FINAL and out.state == "HOLD" and out.changed
     assert out.goal == boat and out.distance_error == pytest.approx(0.0)
-    out = s.update(t + 0.2, boat, fs(rejections=0))
-    # steering again: the carrot, moved across the axis by one 0.1 s step of the cross-track integral
-    assert local(out.goal) == pytest.approx((-1.0, -0.1 * 0.1 * 0.1, 0.0), abs=1e-9)
+    out = s.update(t + 0.2, boat, fs(rejections=4))
+    assert out.state == "HOLD" and out.goal == boat
+    out = s.update(t + 0.3, boat, fs(rejections=0))
+    # Steering again: the carrot 1 m ahead on the axis.
+    assert out.state == "TRACK"
+    assert local(out.goal) == pytest.approx((-1.0, 0.0, 0.0), abs=1e-9)
+    assert s.rule_counts["holds"] == 1
 
 
 def test_align_falls_back_when_the_boat_drifts_away_from_the_predock_point():
@@ -258,7 +270,7 @@ def test_a_long_hold_forgets_the_belief_and_searches_again_then_aborts():
     assert s.rule_counts["searches"] == 3  # the first search and the two re-searches
     # start() begins a fresh count.
     assert s.start(60.0) and s.update(60.1, boat, fs()).phase == APPROACH
-    assert s.rule_counts == {"back_outs": 0, "push_ins": 0, "touches": 0, "reapproaches": 0, "searches": 1}
+    assert s.rule_counts == {"back_outs": 0, "holds": 0, "reapproaches": 0, "searches": 1}
     assert s.update(76.0, boat, fs(holding=True, hold_since=60.5)).phase == SEARCH
 
 
@@ -318,13 +330,26 @@ def test_docked_restarts_into_search():
     assert s.start(t + 5.0) and s.phase == SEARCH
 
 
-def test_only_allowed_transitions_exist():
+def test_the_table_is_the_only_way_between_states():
     forward = [(SEARCH, APPROACH), (APPROACH, ALIGN), (ALIGN, FINAL), (FINAL, DOCKED)]
     assert set(forward) <= ALLOWED_TRANSITIONS
-    for a, b in ALLOWED_TRANSITIONS:
-        assert b == ABORTED or b == a + 1 or (a, b) in {(ALIGN, APPROACH), (FINAL, APPROACH), (DOCKED, SEARCH),
-                                                        (ABORTED, SEARCH), (APPROACH, SEARCH), (ALIGN, SEARCH),
-                                                        (FINAL, SEARCH)}
+    assert (DOCKED, FINAL) not in ALLOWED_TRANSITIONS and (SEARCH, FINAL) not in ALLOWED_TRANSITIONS
+    for row in sup_mod.TABLE:  # every row names states that exist and a guard that is implemented
+        assert row.target in sup_mod.STATES and set(row.sources) <= set(sup_mod.STATES)
+        assert callable(getattr(DockingSupervisor, "_when_" + row.guard))
+    # Every state but the three resting ones can be left by a row; the resting ones only by start/abort.
+    left = {src for row in sup_mod.TABLE for src in row.sources}
+    assert left == set(sup_mod.STATES) - {"IDLE", "DOCKED", "ABORTED"}
+    s = started()
+    t = to_final(s)
+    with pytest.raises(sup_mod.SupervisorError):
+        s._goto(t, "IDLE", "not a transition")
+
+
+def test_docs_draw_the_table_the_code_runs():
+    with open(os.path.join(ROOT, "docs", "pbvs.md")) as f:
+        docs = f.read()
+    assert sup_mod.table_markdown() in docs
 
 
 def test_supervisor_configuration_is_checked():
@@ -425,10 +450,10 @@ def test_rejections_left_over_from_before_the_freeze_do_not_pause_the_frozen_fin
     s = started()
     t = to_final(s)
     out = s.update(t + 0.1, in_dock(-2.0, 0.0, 0.0), f.state(0.8))
-    assert "paused" in out.reason  # not frozen yet: the estimates disagree with the belief
+    assert out.state == "HOLD"  # not frozen yet: the estimates disagree with the belief
     f.set_frozen(True, 0.9)
     out = s.update(t + 0.2, in_dock(-2.0, 0.0, 0.0), f.state(0.9))
-    assert out.phase == FINAL and "paused" not in out.reason and local(out.goal)[0] > -2.0
+    assert out.state == "TRACK" and local(out.goal)[0] > -2.0
     for k in range(12):  # and DOCKED holds its goal, not the boat's pose
         out = s.update(t + 0.3 + 0.1 * k, in_dock(-0.1, 0.1, 0.0), f.state(1.0 + 0.1 * k))
     assert out.phase == DOCKED
@@ -437,284 +462,45 @@ def test_rejections_left_over_from_before_the_freeze_do_not_pause_the_frozen_fin
 
 
 def stall(s, t0, boat, seconds, step=0.1):
-    """Hold the boat still for ``seconds``; the last Output."""
-    out = None
-    for k in range(int(round(seconds / step)) + 1):
-        out = s.update(t0 + step * k, boat, fs())
-    return out
+    """Hold the boat still for ``seconds``; the Outputs."""
+    return [s.update(t0 + step * k, boat, fs()) for k in range(int(round(seconds / step)) + 1)]
 
 
-def test_a_hull_stalled_just_short_of_the_goal_pushes_then_takes_the_back_wall_as_touched():
-    # NDPE trials ended resting on the back wall 35 deg off, believing 0.3 m to go (a frozen belief
-    # read too far): the hull could not turn, and the supervisor kept asking for those 0.3 m.
+def test_a_stall_past_the_commit_line_backs_out_and_approaches_again_without_moving_the_belief():
     s = started()
     t = to_final(s)
-    yaw = math.radians(35.0)
-    boat = in_dock(-0.3, 0.05, yaw)
-    s.update(t + 0.1, boat, fs())
-    assert s.freeze_belief
-    out = stall(s, t + 0.2, boat, 2.5)
-    assert "pushing" not in out.reason  # 2.5 s still is not a stall yet
-    out = stall(s, t + 2.8, boat, 0.5)
-    assert "no progress" in out.reason and "pushing in" in out.reason
-    assert local(out.goal) == pytest.approx((-0.3 + 0.5, 0.05, 0.0), abs=1e-9)
-    assert s.take_relocation() is None
-    reasons = [s.update(t + 3.1 + 0.1 * k, boat, fs()).reason for k in range(40)]
-    touched = [k for k, r in enumerate(reasons) if "touching the back wall" in r]
-    assert len(touched) == 1 and s.touches == 1
-    assert s.rule_counts == {"back_outs": 0, "push_ins": 1, "touches": 1, "reapproaches": 0, "searches": 1}
-    assert all("pushing in" in r for r in reasons[:touched[0]])  # 3 s of pushing first
-    assert 2.5 <= 0.1 * touched[0] <= 3.5
-    new_dock = s.take_relocation()
-    assert s.take_relocation() is None
-    x_touch = 0.75 - forward_extent(yaw)
-    moved = new_dock.inverse().compose(boat)
-    assert moved == pytest.approx((x_touch, 0.05, yaw), abs=1e-9)
-    assert new_dock.yaw == pytest.approx(DOCK.yaw)
-    # With the belief moved, the boat is past the final goal: the goal is behind it, close enough
-    # that the controller creeps astern and turns.
-    out = s.update(t + 7.2, boat, fs(belief=new_dock, frozen=True))
-    assert out.phase == FINAL and out.distance_error < 0.2
+    boat = in_dock(-1.0, 0.3, 0.1)  # wedged at the mouth: no progress, not inside
+    outs = stall(s, t + 0.1, boat, 2.5)
+    assert all(o.state == "TRACK" for o in outs)  # under stall_time (3 s)
+    outs = stall(s, t + 2.7, boat, 1.0)
+    backing = [o for o in outs if o.state == "BACK_OUT"]
+    assert backing and "stalled" in backing[0].reason
+    # Backing out: astern along the boat's heading; the belief the goals are built on is the filter's.
+    assert all(o.dock == DOCK for o in outs)
+    assert local(backing[0].goal) == pytest.approx(
+        local(boat.compose(Pose2D(-s.config.backout_distance, 0.0, 0.0))), abs=1e-9)
+    out = s.update(t + 10.0, in_dock(s.commit_x - 0.05, 0.3, 0.1), fs())
+    assert out.phase == APPROACH and s.rule_counts["back_outs"] == 1
 
 
-def test_a_push_that_moves_the_boat_was_no_touch():
+def test_no_stall_before_the_commit_line_or_while_moving_in():
     s = started()
     t = to_final(s)
-    boat = in_dock(-0.3, 0.0, math.radians(25.0))
-    s.update(t + 0.1, boat, fs())
-    out = stall(s, t + 0.2, boat, 3.1)
-    assert "pushing in" in out.reason
-    out = s.update(t + 4.0, in_dock(-0.25, 0.0, math.radians(25.0)), fs())  # it moved 5 cm
-    assert "pushing" not in out.reason and s.take_relocation() is None and s.touches == 0
+    assert all(o.state == "TRACK" for o in stall(s, t + 0.1, in_dock(-2.9, 0.0, 0.0), 10.0))  # outside
+    for k in range(100):  # 2 cm per 0.1 s: 0.2 m/s in along the axis, 0.6 m in 3 s
+        assert s.update(t + 10.3 + 0.1 * k, in_dock(-1.9 + 0.02 * k, 0.0, 0.0), fs()).state != "BACK_OUT"
 
 
-def test_a_hull_wedged_at_the_mouth_with_a_side_on_an_arm_tip_is_moved_across_backs_out_and_goes_in_again():
-    # NDPE trials sat at the mouth 20-50 deg off, a side on an arm's tip, the frozen belief 0.3-0.4 m
-    # off across the axis; backing out and going in on the same belief wedged them again.
+def test_a_back_out_that_gets_nowhere_approaches_again_after_its_timeout():
     s = started()
     t = to_final(s)
-    yaw = math.radians(-35.0)  # bow turned toward the right arm (-y)
-    boat = in_dock(-1.3, 0.25, yaw)
-    s.update(t + 0.1, in_dock(-2.4, 0.0, 0.0), fs())
-    assert s.freeze_belief
-    outs = [s.update(t + 0.2 + 0.1 * k, boat, fs()) for k in range(32)]
-    out = outs[-1]
-    assert out.phase == FINAL and "backing out" in out.reason
-    assert sum("right arm's tip: dock belief moved 0.49 m across" in o.reason for o in outs) == 1
-    # Astern along its own heading, inside the controller's arrival radius.
-    assert boat.inverse().compose(out.goal) == pytest.approx((-0.15, 0.0, 0.0), abs=1e-9)
-    # The right side's line passes through the right arm's tip (-1.25, -0.75) in the moved belief.
-    moved = s.take_relocation().inverse().compose(boat)
-    assert moved.x == pytest.approx(-1.3) and moved.yaw == pytest.approx(yaw) and s.wedges == 1
-    c, sn = math.cos(yaw), math.sin(yaw)
-    along = (-1.25 - moved.x - 0.39 * sn) / c  # the side point abreast of the tip
-    assert moved.y - 0.39 * c + along * sn == pytest.approx(-0.75)
-    assert -0.55 <= along <= 0.55 and moved.y == pytest.approx(-0.239, abs=1e-3)
-    out = s.update(t + 5.0, in_dock(-1.45, 0.35, yaw), fs())
-    assert out.phase == FINAL and "backing out" in out.reason
-    out = s.update(t + 8.0, in_dock(-1.61, 0.4, yaw), fs())  # 0.31 m back: in again
-    assert out.phase == FINAL and "to go" in out.reason
-
-
-def test_wedged_again_after_moving_the_belief_across_backs_out_to_the_commit_line_and_approaches_again():
-    # An NDPE trial (seed 112) wedged twice, its bow on the left arm's tip from outside (true lateral
-    # 0.7 then 1.1 m, believed 0.3 and 0.1 m): each move across put the belief further off, the
-    # boat slid past the arm's outside and declared DOCKED 1.7 m beside the dock.
-    s = started()
-    t = to_final(s)
-    yaw = math.radians(-35.0)
-    s.update(t + 0.1, in_dock(-2.4, 0.0, 0.0), fs())
-    outs = [s.update(t + 0.2 + 0.1 * k, in_dock(-1.3, 0.25, yaw), fs()) for k in range(32)]
-    assert sum("tip: dock belief moved" in o.reason for o in outs) == 1 and s.wedges == 1
-    moved = s.take_relocation()
-    frozen = fs(belief=moved, frozen=True)
-    boat = moved.compose(Pose2D.make(-1.3, -0.239, yaw))  # the same place, in the moved belief
-    out = s.update(t + 4.0, moved.compose(Pose2D.make(-1.61, -0.3, yaw)), frozen)  # backed off: in again
-    assert out.phase == FINAL and "to go" in out.reason
-    reasons = [s.update(t + 4.1 + 0.1 * k, boat, frozen).reason for k in range(32)]
-    assert sum("wedged again after 1 across-move(s)" in r for r in reasons) == 1
-    assert s.take_relocation() is None and s.wedges == 1
-    out = s.update(t + 12.0, moved.compose(Pose2D.make(-2.1, -0.3, 0.0)), frozen)
-    assert out.phase == APPROACH and "backed out" in out.reason and not s.freeze_belief
-    # Two back-outs and one re-approach, counted once each however many cycles they lasted.
-    assert s.rule_counts == {"back_outs": 2, "push_ins": 0, "touches": 0, "reapproaches": 1, "searches": 1}
-    # A new final approach may move the belief across once again.
-    assert s._wedge_moves == 0
-
-
-def test_a_wedge_with_the_bow_turned_a_little_puts_the_bow_corner_of_its_offset_side_on_that_arm_tip():
-    # NDPE bench seed 104: believed 0.28 m left of the axis, the bow turned 5 deg back toward it;
-    # truly 0.52 m left, the left bow corner on the left arm's tip. Going by the turn, the belief was
-    # moved to the right arm (-0.41 m), the boat steered further left and wedged twice more.
-    s = started()
-    t = to_final(s)
-    yaw = math.radians(-5.0)
-    boat = in_dock(-1.3, 0.28, yaw)
-    s.update(t + 0.1, in_dock(-2.4, 0.0, 0.0), fs())
-    outs = [s.update(t + 0.2 + 0.1 * k, boat, fs()) for k in range(32)]
-    assert sum("left arm's tip: dock belief moved" in o.reason for o in outs) == 1
-    moved = s.take_relocation().inverse().compose(boat)
-    assert moved.x == pytest.approx(-1.3) and moved.yaw == pytest.approx(yaw)
-    # The left side's line passes through the left arm's tip (-1.25, 0.75) in the moved belief.
-    c, sn = math.cos(yaw), math.sin(yaw)
-    along = (-1.25 - moved.x + 0.39 * sn) / c
-    assert -0.55 <= along <= 0.55
-    assert moved.y + along * sn + 0.39 * c == pytest.approx(0.75)
-    assert moved.y == pytest.approx(0.363, abs=1e-3)
-    # Further out, the side's line meets the mouth beyond the bow: the bow corner rests on the tip.
-    s2 = started()
-    t = to_final(s2)
-    boat = in_dock(-2.0, 0.28, yaw)
-    s2.update(t + 0.1, in_dock(-2.4, 0.0, 0.0), fs())
-    outs = [s2.update(t + 0.2 + 0.1 * k, boat, fs()) for k in range(32)]
-    assert sum("left arm's tip: dock belief moved" in o.reason for o in outs) == 1
-    moved = s2.take_relocation().inverse().compose(boat)
-    assert moved.y + 0.55 * sn + 0.39 * c == pytest.approx(0.75)
-
-
-def test_a_wedge_that_cannot_tell_the_side_backs_out_to_the_commit_line_and_approaches_again():
-    s = started()
-    t = to_final(s)
-    boat = in_dock(-1.3, 0.02, math.radians(2.0))  # on the axis, hardly turned
-    s.update(t + 0.1, in_dock(-2.4, 0.0, 0.0), fs())
-    out = stall(s, t + 0.2, boat, 3.1)
-    assert "backing out" in out.reason and "tip" not in out.reason and s.take_relocation() is None
-    out = s.update(t + 6.0, in_dock(-1.8, 0.02, 0.0), fs())
-    assert out.phase == FINAL and "backing out" in out.reason
-    out = s.update(t + 12.0, in_dock(-2.1, 0.02, 0.0), fs())
-    assert out.phase == APPROACH and "backed out" in out.reason and not s.freeze_belief
-    assert local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)
-
-
-def _backing_out_on_the_axis():
-    """A supervisor in FINAL whose boat, hardly turned, has just begun a back-out at the mouth: (s, t, boat)."""
-    s = started()
-    t = to_final(s)
-    boat = in_dock(-1.3, 0.25, math.radians(2.0))
-    s.update(t + 0.1, boat, fs())
-    assert "backing out" in stall(s, t + 0.2, boat, 3.1).reason
-    return s, t, boat
-
-
-def test_a_back_out_that_gets_nowhere_gives_up_and_resumes():
-    s, t, boat = _backing_out_on_the_axis()
-    out = stall(s, t + 3.4, boat, 30.2)
-    assert out.phase == FINAL and "backing out" not in out.reason and "to go" in out.reason
-
-
-def test_a_back_out_that_times_out_beyond_the_final_bounds_approaches_again():
-    # NDPE bench seed 117: a back-out against the wind slid the hull 1.9 m across the mouth in its
-    # 30 s; resumed committed at 65 deg off, it wedged again, and again, until the timeout.
-    s, t, _boat = _backing_out_on_the_axis()
-    slid = in_dock(-1.4, 1.9, math.radians(-60.0))  # believed 1.9 m off the axis, 60 deg off its yaw
-    out = s.update(t + 20.0, slid, fs())
-    assert out.phase == FINAL and "backing out" in out.reason
-    out = s.update(t + 33.5, slid, fs())
-    assert out.phase == APPROACH and "back-out timed out 1.90 m off the axis" in out.reason
-    assert local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)
-
-
-def test_a_back_out_off_an_arm_that_ends_beyond_the_final_bounds_approaches_again():
-    # NDPE bench seed 117: backed 0.3 m off an arm's tip, 0.56 m off the (moved) axis; in again from
-    # there it wedged at once. Within the bounds it goes in again (the wedge test above).
-    s = started()
-    t = to_final(s)
-    yaw = math.radians(-35.0)
-    s.update(t + 0.1, in_dock(-2.4, 0.0, 0.0), fs())
-    outs = [s.update(t + 0.2 + 0.1 * k, in_dock(-1.3, 0.25, yaw), fs()) for k in range(32)]
-    assert sum("tip: dock belief moved" in o.reason for o in outs) == 1
-    moved = s.take_relocation()
-    frozen = fs(belief=moved, frozen=True)
-    out = s.update(t + 4.0, moved.compose(Pose2D.make(-1.61, 0.6, yaw)), frozen)
-    assert out.phase == APPROACH and "backed off the arm 0.60 m off the axis" in out.reason
-    assert not s.freeze_belief
-
-
-def test_a_second_stall_where_the_last_push_began_is_a_touch_at_once():
-    # A hull on the back wall 13 deg off straightened a little on every push (7 cm of "progress"),
-    # then settled back: pushed for 60 s, never touched.
-    s = started()
-    t = to_final(s)
-    yaw = math.radians(19.0)
-    s.update(t + 0.1, in_dock(-0.31, 0.0, yaw), fs())
-    assert "pushing in" in stall(s, t + 0.2, in_dock(-0.31, 0.0, yaw), 3.1).reason
-    out = s.update(t + 4.0, in_dock(-0.25, 0.0, math.radians(5.0)), fs())  # "progress"
-    assert "pushing" not in out.reason and s.touches == 0
-    reasons = [s.update(t + 4.1 + 0.1 * k, in_dock(-0.30, 0.0, yaw), fs()).reason for k in range(35)]
-    assert any("touching the back wall" in r for r in reasons) and s.touches == 1
-    assert not any("pushing" in r for r in reasons)
-
-
-def test_a_touch_puts_a_hull_believed_beside_the_arms_back_between_them():
-    # One trial rested on the back wall 41 deg off, believed 0.46 m off the axis (really 0.06 m):
-    # a hull whose bow is on the back wall lies between the arms, so the belief is moved across too.
-    s = started()
-    t = to_final(s)
-    yaw = math.radians(-41.0)
-    boat = in_dock(-0.3, -0.46, yaw)
-    s.update(t + 0.1, in_dock(-2.0, -0.3, yaw), fs())
-    for k in range(80):
-        s.update(t + 0.2 + 0.1 * k, boat, fs())
-    assert s.touches == 1
-    moved = s.take_relocation().inverse().compose(boat)
-    # between the arms, with touch_lateral_inset to spare
-    y_max = 0.75 - lateral_half_extent(yaw) - s.config.touch_lateral_inset
-    assert s.config.touch_lateral_inset == pytest.approx(0.05)
-    assert moved == pytest.approx((0.75 - forward_extent(yaw), -y_max, yaw), abs=1e-9)
-
-
-def _touched_beside_the_arms(s, t, y=-0.58, yaw_deg=-7.0):
-    """A hull believed ``y`` off the axis, stalled 0.02 m short of the goal: pushes, then a touch.
-
-    Returns (boat in W, the moved belief, time of the touch).
-    """
-    yaw = math.radians(yaw_deg)
-    boat = in_dock(-0.02, y, yaw)
-    s.update(t + 0.1, in_dock(-2.0, -0.3, yaw), fs())
-    k = 0
-    while s.touches == 0:
-        k += 1
-        assert k < 200, "never touched"
-        s.update(t + 0.2 + 0.1 * k, boat, fs())
-    return boat, s.take_relocation(), t + 0.2 + 0.1 * k
-
-
-def test_a_touch_beside_the_arms_leads_to_docked_not_to_the_area_edge():
-    # Bench seed 108: the touch put the believed hull exactly on the area's lateral edge, so the
-    # footprint check failed, the carrot drew the boat astern to the final goal, and it stalled again.
-    s = started()
-    t = to_final(s)
-    boat, new_dock, t = _touched_beside_the_arms(s, t)
-    frozen = fs(belief=new_dock, frozen=True)
-    rel = new_dock.inverse().compose(boat)
-    # The carrot draws it astern a little (the bow is on the wall); on the way it is DOCKED.
-    phases = []
-    for k in range(30):
-        x = rel.x - min(0.1, 0.01 * k)
-        phases.append(s.update(t + 0.1 * (k + 1), new_dock.compose(Pose2D.make(x, rel.y, rel.yaw)), frozen).phase)
-    assert phases[-1] == DOCKED and s.touches == 1
-
-
-def test_a_stall_further_out_than_the_last_touch_is_not_another_touch():
-    # Bench seed 108 (before touch_lateral_inset): after a touch the hull backed out 0.2 m and
-    # stalled; each further stall was taken as the back wall again, the belief moved another 0.2 m
-    # in each time, and the boat ended 0.5 m short. Here DOCKED is kept out of the way (heading).
-    cfg = SupervisorConfig(docked_heading_tol=0.01)
-    s = started(cfg)
-    t = to_final(s)
-    boat, new_dock, t = _touched_beside_the_arms(s, t)
-    frozen = fs(belief=new_dock, frozen=True)
-    rel = new_dock.inverse().compose(boat)
-    out_there = new_dock.compose(Pose2D.make(rel.x - 0.2, rel.y, rel.yaw))
-    reasons = [s.update(t + 0.1 * (k + 1), out_there, frozen).reason for k in range(150)]
-    assert any("pushing in" in r for r in reasons)  # it stalls and pushes, as before ...
-    assert s.touches == 1 and s.take_relocation() is None  # ... but the belief stays where the wall was
-    assert not any("touching the back wall" in r for r in reasons)
-    # Within touch_repeat_window of where the touch put it, it still is one (a hull that turned).
-    near = new_dock.compose(Pose2D.make(rel.x - 0.05, rel.y, rel.yaw))
-    for k in range(70):
-        s.update(t + 20.0 + 0.1 * k, near, frozen)
-    assert s.touches == 2 and s.take_relocation() is not None
+    boat = in_dock(-1.0, 0.3, 0.1)
+    stall(s, t + 0.1, boat, 3.5)
+    assert s.state == "BACK_OUT"
+    t_back = s.transitions[-1].t
+    assert s.update(t_back + s.config.backout_timeout - 0.1, boat, fs()).state == "BACK_OUT"
+    out = s.update(t_back + s.config.backout_timeout + 0.1, boat, fs())
+    assert out.phase == APPROACH and "not done" in out.reason
 
 
 # --------------------------------------------------------------------- implausible boat poses

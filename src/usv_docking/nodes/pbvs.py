@@ -110,6 +110,12 @@ MARKER_ESTIMATE_AGE = 3.0
 ACTION_WAKE = 0.5
 
 
+def _state_label(out) -> str:
+    """The phase, and the state where FINAL has several (FINAL/TRACK, FINAL/HOLD, FINAL/BACK_OUT)."""
+    phase = PHASE_NAMES[out.phase]
+    return phase if not out.state or out.state == phase else "%s/%s" % (phase, out.state)
+
+
 def status_timer_survives_clock_jumps(server) -> None:
     """actionlib's ActionServer publishes its goals' status on a plain rospy.Timer, whose thread ends
     (with a traceback) when the clock goes back, and clients then hear no status again: replace
@@ -455,8 +461,8 @@ class PbvsNode:
             rospy.logerr_throttle(2.0, "pbvs: the dock filter's state became non-finite, belief forgotten (%d so far); "
                                   "filter: %s" % (fs.state_resets, fs.last_reason))
         now = rospy.Time.now()
-        if out.phase != self.last_phase:
-            rospy.loginfo("pbvs: phase %s: %s", PHASE_NAMES[out.phase], out.reason)
+        if out.changed or out.phase != self.last_phase:
+            rospy.loginfo("pbvs: %s: %s", _state_label(out), out.reason)
             self.last_phase = out.phase
         transforms = []
         if fs.belief is not None:
@@ -477,6 +483,7 @@ class PbvsNode:
         s.header.stamp = now
         s.header.frame_id = self.world_frame
         s.phase = out.phase
+        s.state = out.state
         nan = Pose2D(math.nan, math.nan, math.nan)
         s.dock.x, s.dock.y, s.dock.theta = fs.belief if fs.belief is not None else nan
         s.goal.x, s.goal.y, s.goal.theta = goal if goal is not None else nan
@@ -545,7 +552,7 @@ class PbvsNode:
             belief=belief, truth=truth, boat=world_T_base,
             predock=belief.compose(Pose2D(self.supervisor.predock_x, 0.0, 0.0)) if belief is not None else None,
             goal=out.goal, estimates=recent,
-            status=status_text(PHASE_NAMES[out.phase], out.distance_error, out.heading_error, fs.accepted,
+            status=status_text(_state_label(out), out.distance_error, out.heading_error, fs.accepted,
                                fs.rejected, self.supervisor.rule_counts, out.reason))
         self.marker_pub.publish(build_markers(scene))
 

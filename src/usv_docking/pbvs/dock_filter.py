@@ -64,28 +64,16 @@ pass the gates, while the belief follows only slowly. Rejections of a right
 belief are outliers or noise tails on all sides of it, far from their own
 median, and do not agree.
 
-Consensus: the recovery above needs its rejections to agree tightly, which
-an estimator as noisy as the NDPE (a yaw error of about 10 degrees at 3 m)
-seldom gives, so a belief initialised wrong (45 degrees off in yaw, from three
-estimates that agreed while the dock sat at the edge of the view) stayed wrong
-for 40 s. So the filter also keeps, for ``consensus_window`` seconds, every
-estimate tested against the belief that faced the dock (bearing within
-``consensus_max_bearing`` of the bow, where the estimator is at its best, and
-at least ``consensus_min_range`` away, since close up it reads the range long
-on every frame alike) and was reasonably sure (``consensus_max_sigma_*``).
-When at least ``consensus_count`` are in the window, at least
-``consensus_reject_fraction`` of them were rejected by ``jump`` or ``chi2``,
-and at least ``consensus_agree_fraction`` of them lie within the
-initialisation spreads of their median, the camera disagrees with the belief
-and agrees with itself: the belief is re-initialised from those. A right belief
-rejects only a tail, which fails the first fraction.
-
 Modes (the paper's two implementations): ``every_frame`` (default, the
 "last single-frame"): every accepted estimate updates the belief;
 ``first_estimate`` (the "first single-frame"): the belief is frozen once
-initialised (set ``init_count: 1`` for the paper's literal single frame) and
-later estimates are only counted as ``ignored``; a frozen belief is never
-stale.
+initialised (set ``init_count: 1`` for the paper's literal single frame).
+
+Freeze: one flag. ``first_estimate`` mode sets it when the belief starts;
+the caller sets and clears it with :meth:`DockFilter.set_frozen` (the
+supervisor freezes the belief for the last metres of the final approach).
+While frozen, every estimate is counted as ``ignored``, and the belief neither
+holds nor goes stale.
 
 Never non-finite: after every update (and before every :meth:`DockFilter.state`)
 the belief and its covariance, predicted to now, are checked. Should they be
@@ -308,27 +296,6 @@ class FilterConfig:
     recover_max_sigma_yaw: float = config_param(
         0.12, "rad", "only estimates this sure of yaw count towards recovery (6.9 deg)", 0.0, math.pi, lo_open=True)
 
-    consensus_window: float = config_param(
-        3.0, "s", "consensus: estimates tested against the belief are kept this long (0: no consensus rule)", 0.0,
-        60.0)
-    consensus_count: int = config_param(15, "-", "consensus needs at least this many facing estimates in the window",
-                                        2, 1000)
-    consensus_max_bearing: float = config_param(
-        0.5, "rad", "only estimates with the dock within this of the bow count (29 deg)", 0.0, math.pi, lo_open=True)
-    consensus_min_range: float = config_param(
-        2.0, "m", "only estimates placing the dock at least this far count: closer, the NDPE reads the range "
-        "0.3-0.8 m long, all alike, and would agree on that", 0.0, 100.0)
-    consensus_max_sigma_position: float = config_param(
-        0.6, "m", "only estimates this sure of x and y count (looser than recovery's: the NDPE is noisy)", 0.0,
-        100.0, lo_open=True)
-    consensus_max_sigma_yaw: float = config_param(
-        0.21, "rad", "only estimates this sure of yaw count (12 deg)", 0.0, math.pi, lo_open=True)
-    consensus_reject_fraction: float = config_param(
-        0.8, "-", "consensus needs at least this fraction of them rejected by jump or chi2", 0.0, 1.0, lo_open=True)
-    consensus_agree_fraction: float = config_param(
-        0.6, "-", "and this fraction within init_spread_* of their median: re-initialise from those", 0.0, 1.0,
-        lo_open=True)
-
     def __post_init__(self) -> None:
         if self.default_sigma_position > self.max_sigma_position or self.default_sigma_yaw > self.max_sigma_yaw:
             raise PbvsConfigError("filter/default_sigma_* must not exceed filter/max_sigma_*, or estimates "
@@ -424,8 +391,6 @@ class _Meas(NamedTuple):
     stamp: float
     z: np.ndarray  # (3,) world x, y, yaw
     R: np.ndarray  # (3, 3) world covariance, floor added
-    bearing: float = 0.0  # [rad] of the dock from the bow (relative pose)
-    range: float = 0.0  # [m] of the dock from base_link (relative pose)
 
 
 # --------------------------------------------------------------------------- the filter
@@ -553,11 +518,10 @@ class DockFilter:
         self._last_accept_t: Optional[float] = None
         self._init_buf: List[_Meas] = []
         self._recover_buf: Deque[_Meas] = collections.deque(maxlen=self.config.recover_count)
-        self._consensus_buf: Deque[Tuple[_Meas, bool]] = collections.deque()  # (measurement, rejected)
         self._consecutive_rejections = 0
         self._reject_hold_since: Optional[float] = None
         self._reject_hold_reason = ""
-        self._frozen_by_caller = False
+        self._frozen = False  # see the module docstring, "Freeze"
 
     def _state_is_finite(self, t: float) -> bool:
         """The belief, its covariance and their prediction to ``t`` hold no NaN/inf."""
@@ -615,40 +579,22 @@ class DockFilter:
         return self._P + self._Q * max(0.0, stamp - self._t_belief)
 
     def set_frozen(self, frozen: bool, t: float) -> None:
-        """Freeze (or thaw) an initialised belief from outside at time ``t`` [s]: while frozen
-        every estimate is ``ignored`` and nothing holds or goes stale. The supervisor asks for
-        it in the last metres of FINAL, where the camera is too close to see the dock whole
-        and VIO drifts only centimetres. Thawing restarts the staleness clock at ``t``, so the
-        boat is not put on hold for the time it spent frozen. Freezing and thawing both clear the
-        consecutive-rejection count and its hold: no estimate is tested against a frozen belief,
-        so a count left over from before the freeze would otherwise pause the supervisor's final
-        approach for good (seen in a trial: 70 s until the timeout)."""
-        frozen = bool(frozen)
-        if frozen != self._frozen_by_caller and self._mu is not None:
+        """Freeze (or thaw) an initialised belief at time ``t`` [s] (module docstring, "Freeze").
+
+        Thawing restarts the staleness clock at ``t``, so the boat is not put on hold for the
+        time it spent frozen. Freezing and thawing both clear the consecutive-rejection count
+        and its hold: no estimate is tested against a frozen belief, so a count left over from
+        before would otherwise pause the supervisor's final approach for good. In
+        ``first_estimate`` mode the belief stays frozen (a thaw is ignored).
+        """
+        frozen = bool(frozen) or (self.config.mode == "first_estimate" and self._mu is not None)
+        if frozen != self._frozen and self._mu is not None:
             if not frozen:
                 self._last_accept_t = float(t)
             self._consecutive_rejections = 0
             self._reject_hold_since = None
             self._reject_hold_reason = ""
-        self._frozen_by_caller = frozen
-
-    def relocate(self, belief: Pose2D, reason: str) -> bool:
-        """Move a belief that the caller froze (:meth:`set_frozen`) to ``belief`` (W_T_D).
-
-        The supervisor's touch re-localisation: a hull that cannot advance in the
-        last decimetres rests against the back wall, which says where the dock is
-        better than the close-range estimates the freeze ignores. False (and
-        nothing changes) unless frozen by the caller; the covariance is kept.
-        """
-        if not self._frozen_by_caller or self._mu is None:
-            return False
-        values = (float(belief.x), float(belief.y), float(belief.yaw))
-        if not (all(math.isfinite(v) for v in values) and max(abs(values[0]), abs(values[1])) <= MAX_POSE_COORDINATE
-                and abs(values[2]) <= MAX_POSE_YAW):
-            return False
-        self._mu = np.array([belief.x, belief.y, belief.yaw], dtype=float)
-        self.last_reason = "relocated: %s" % (reason,)
-        return True
+        self._frozen = frozen and self._mu is not None
 
     def state(self, t: float) -> FilterState:
         """Snapshot at time ``t`` [s]: belief, hold flag (staleness is judged against ``t``), counters.
@@ -657,7 +603,7 @@ class DockFilter:
         """
         if not self._state_is_finite(t):
             self._reset_non_finite("covariance predicted to t = %r" % (t,))
-        frozen = self.initialised and (self.config.mode == "first_estimate" or self._frozen_by_caller)
+        frozen = self.initialised and self._frozen
         holding, reason, since = False, "", None
         if self.initialised and not frozen:
             if self._reject_hold_since is not None:
@@ -709,9 +655,10 @@ class DockFilter:
         return result
 
     def _update(self, t: float, estimate: DockEstimate) -> FilterUpdate:
-        if self._mu is not None and self._frozen_by_caller:
+        if self._mu is not None and self._frozen:
             self.ignored += 1
-            self.last_reason = "ignored: belief frozen for the final approach"
+            self.last_reason = "ignored: belief frozen (%s)" % (
+                "first_estimate mode" if self.config.mode == "first_estimate" else "final approach")
             return FilterUpdate(False, "ignored", self.last_reason, float("nan"))
         meas, reason, detail = self._measurement(t, estimate)
         if meas is None:
@@ -720,10 +667,6 @@ class DockFilter:
 
         if self._mu is None:
             return self._try_initialise(t, meas)
-        if self.config.mode == "first_estimate":
-            self.ignored += 1
-            self.last_reason = "ignored: belief frozen (first_estimate mode)"
-            return FilterUpdate(False, "ignored", self.last_reason, float("nan"))
 
         c = self.config
         nu = meas.z - self._mu
@@ -743,9 +686,6 @@ class DockFilter:
                 d2, c.chi2_threshold, dpos, math.degrees(nu[2]))
         else:
             reason = detail = ""
-        consensus = self._consensus(t, meas, reason)
-        if consensus is not None:
-            return consensus
         if reason:
             return self._reject_vs_belief(t, meas, reason, detail, d2)
 
@@ -808,7 +748,7 @@ class DockFilter:
         # dT's covariance is in base_link: rotate by the boat's yaw into the world.
         R = world_covariance(cov, e.world.yaw - e.relative.yaw) + self._floor
         z = np.array([e.world.x, e.world.y, wrap_angle(e.world.yaw)], dtype=float)
-        return _Meas(float(t), stamp, z, R, math.atan2(e.relative.y, e.relative.x), rng), "", ""
+        return _Meas(float(t), stamp, z, R), "", ""
 
     def _count_reject(self, reason: str, detail: str, n: int = 1) -> None:
         self.rejected_by_reason[reason] += n
@@ -851,43 +791,6 @@ class DockFilter:
                                     "from the old belief" % (len(members), shift, math.degrees(turn)))
                 return FilterUpdate(False, "reinitialised", self.last_reason, d2)
         return result
-
-    def _consensus(self, t: float, meas: _Meas, reason: str) -> Optional[FilterUpdate]:
-        """Keep ``meas`` (``reason``: its rejection against the belief, "" if it passed) for the
-        consensus rule; re-initialise, counting it under ``reason``, when the window calls for it."""
-        c = self.config
-        if (c.consensus_window <= 0 or abs(meas.bearing) > c.consensus_max_bearing
-                or meas.range < c.consensus_min_range):
-            return None
-        sx, sy, syaw = _sigmas(meas)
-        if max(sx, sy) > c.consensus_max_sigma_position or syaw > c.consensus_max_sigma_yaw:
-            return None
-        buf = self._consensus_buf
-        buf.append((meas, bool(reason)))
-        while buf and meas.stamp - buf[0][0].stamp > c.consensus_window:
-            buf.popleft()
-        if not reason or len(buf) < c.consensus_count:
-            return None
-        n = len(buf)
-        n_rejected = sum(1 for _m, r in buf if r)
-        if n_rejected < c.consensus_reject_fraction * n:
-            return None
-        centre = _median_pose([m for m, _r in buf], meas.z[2])
-        members = [m for m, _r in buf if _near(m, centre, c.init_spread_position, c.init_spread_yaw)]
-        if len(members) < c.consensus_agree_fraction * n:
-            return None
-        mu = _median_pose(members, centre[2])
-        assert self._mu is not None
-        shift = math.hypot(mu[0] - self._mu[0], mu[1] - self._mu[1])
-        turn = wrap_angle(mu[2] - self._mu[2])
-        self._count_reject(reason, "consensus")
-        self._set_belief(t, mu, members)
-        buf.clear()
-        self.reinitialisations += 1
-        self.last_reason = ("reinitialised: %d of %d facing estimates in %.1f s rejected, %d agree on a dock "
-                            "%.2f m / %.1f deg from the old belief" % (
-                                n_rejected, n, c.consensus_window, len(members), shift, math.degrees(turn)))
-        return FilterUpdate(False, "reinitialised", self.last_reason, float("nan"))
 
     def _accepted_now(self, t: float) -> None:
         self._last_accept_t = t
@@ -948,6 +851,7 @@ class DockFilter:
         outliers = len(self._init_buf) - len(best)
         self._init_buf = []
         self._set_belief(t, mu, best)
+        self._frozen = self.config.mode == "first_estimate"
         self.accepted += len(best)
         if outliers:
             self._count_reject("init_outlier", "%d buffered estimate(s) disagreed with the initial cluster"
