@@ -69,6 +69,10 @@ filter:
   # the belief (seen with the NDPE turning at the pre-dock point).
   recover_max_sigma_position: 0.35  # [m] on x or y (covariance floor included)
   recover_max_sigma_yaw: 0.12       # [rad] 6.9 deg
+  # A dock hint (the Dock action's use_hint) starts the belief with these sigmas;
+  # the estimates then refine it.
+  hint_sigma_position: 1.0       # [m]
+  hint_sigma_yaw: 0.26           # [rad] 15 deg
 
 supervisor:
   # Pre-dock point P on the dock axis, this far outside the opening (x = -0.75

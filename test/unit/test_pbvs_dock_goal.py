@@ -106,3 +106,17 @@ def test_set_filter_mode_rebuilds_the_filter_in_that_mode_only_when_not_docking(
     before = core.filter.belief
     r = core.on_estimate(t + 0.2, estimate(t + 0.2, x=4.3))
     assert r.outcome == "ignored" and core.filter.belief == before
+
+
+def test_a_hint_starts_the_approach_toward_it_before_any_estimate():
+    core = PbvsCore()
+    hint = Pose2D.make(12.0, -4.0, 0.5)
+    boat = Pose2D.make(0.0, 0.0, 0.0)  # 12.6 m out: beyond the estimator's range
+    assert core.start(0.0, hint)
+    cycle = core.cycle(0.1, boat)
+    assert cycle.output.phase == APPROACH
+    predock = hint.compose(Pose2D(core.supervisor.predock_x, 0.0, 0.0))
+    assert cycle.output.goal == pytest.approx(predock)
+    # Without a hint the same start searches.
+    plain = PbvsCore()
+    assert plain.start(0.0) and plain.cycle(0.1, boat).output.phase == SEARCH

@@ -582,3 +582,22 @@ def test_jump_sigmas_still_refuses_a_sure_outlier_against_a_sure_belief():
         t += DT
     r = f.update(t, estimate(t, rng, offset=(1.0, 0.0, 0.0)))
     assert r.outcome == "jump"
+
+
+def test_a_dock_hint_seeds_a_coarse_belief_that_estimates_refine():
+    f = DockFilter()
+    hint = Pose2D.make(DOCK.x + 0.8, DOCK.y - 0.5, DOCK.yaw + 0.1)  # marked by hand, a metre out
+    assert f.seed(0.0, hint)
+    s = f.state(0.0)
+    assert s.initialised and s.belief == pytest.approx(hint) and not s.holding
+    assert "seeded" in s.last_reason
+    assert not f.seed(0.1, DOCK)  # only an empty filter takes a hint
+    assert not DockFilter().seed(0.0, Pose2D(float("nan"), 0.0, 0.0))
+    rng = np.random.RandomState(4)
+    t = 0.1
+    for _ in range(30):  # exact-ish estimates of the true dock: weighed in, not refused as a jump
+        f.update(t, estimate(t, rng))
+        t += DT
+    b = f.state(t).belief
+    assert math.hypot(b.x - DOCK.x, b.y - DOCK.y) < 0.1 and abs(b.yaw - DOCK.yaw) < 0.03
+    assert f.state(t).rejected_by_reason["jump"] == 0

@@ -86,7 +86,7 @@ def main_dock(argv=None) -> int:
         p.add_argument("--mode", choices=sorted(MODES), default="default",
                        help="dock filter mode for this docking (default: filter/mode of pbvs.yaml)")
         p.add_argument("--hint", type=float, nargs=3, metavar=("X", "Y", "YAW"),
-                       help="dock hint W_T_D in the world frame [m, m, rad] (reported as not used yet)")
+                       help="dock hint W_T_D in the world frame [m, m, rad]: the boat approaches it before the camera sees the dock")
         p.add_argument("--timeout", type=float, default=0.0, help="[s] of ROS time; 0: none")
         p.add_argument("--server", default="/pbvs/dock")
 

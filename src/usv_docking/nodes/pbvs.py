@@ -355,13 +355,16 @@ class PbvsNode:
             mode = dock_goal.filter_mode(goal.mode, self.cfg.filter.mode)
         except PbvsConfigError as e:
             return None, str(e)
-        note = dock_goal.HINT_NOT_USED if goal.use_hint else ""
+        hint = Pose2D(goal.hint.x, goal.hint.y, goal.hint.theta) if goal.use_hint else None
         self.end_undock(undock.PREEMPTED, "undock ended by a Dock goal")
         if self.docking() and mode != self.filter.config.mode:
             self.core.abort(t, "restarting in %s mode for a Dock goal" % mode)
+        seeded = False
         if not self.docking():
             self.use_mode(mode)
-            self.core.start(t)
+            self.core.start(t, hint)
+            seeded = hint is not None and self.filter.last_reason.startswith("seeded")
+        note = dock_goal.HINT_NOT_USED if hint is not None and not seeded else ""
         # Else a docking in this mode is under way (~start, or the goal this one replaced): followed as it is.
         self.dock_goal = ActiveGoal(dock_goal.DockRun(t, goal.timeout, note))
         rospy.loginfo("pbvs: Dock goal accepted (%s mode)%s", mode, "; " + note if note else "")

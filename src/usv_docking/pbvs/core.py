@@ -65,11 +65,18 @@ class PbvsCore:
         self.filter = DockFilter(self.config.filter)
         self.supervisor = DockingSupervisor(self.config.supervisor, self.config.geometry)
 
-    def start(self, t: float) -> bool:
-        """Start docking (the ``~start`` service); forgets the belief first if the node is set to. False if active."""
+    def start(self, t: float, hint: Optional[Pose2D] = None) -> bool:
+        """Start docking (the ``~start`` service); forgets the belief first if the node is set to. False if active.
+
+        ``hint`` (W_T_D, the Dock action's): seeds a filter without a belief
+        (``DockFilter.seed``), so SEARCH goes straight on to APPROACH toward it.
+        """
         if self.config.node.reset_filter_on_start and not self.supervisor.active:
             self.filter.reset()
-        return self.supervisor.start(t)
+        started = self.supervisor.start(t)
+        if started and hint is not None:
+            self.filter.seed(t, hint)
+        return started
 
     def set_filter_mode(self, mode: str) -> bool:
         """Run the dock filter in ``mode`` (``every_frame`` or ``first_estimate``) from now on; True if it changed.

@@ -295,6 +295,10 @@ class FilterConfig:
         0.35, "m", "only estimates this sure of x and y count towards recovery", 0.0, 100.0, lo_open=True)
     recover_max_sigma_yaw: float = config_param(
         0.12, "rad", "only estimates this sure of yaw count towards recovery (6.9 deg)", 0.0, math.pi, lo_open=True)
+    hint_sigma_position: float = config_param(
+        1.0, "m", "a dock hint (the Dock action's) starts the belief with this sigma on x and y", 0.0, 100.0,
+        lo_open=True)
+    hint_sigma_yaw: float = config_param(0.26, "rad", "and this sigma on yaw (15 deg)", 0.0, math.pi, lo_open=True)
 
     def __post_init__(self) -> None:
         if self.default_sigma_position > self.max_sigma_position or self.default_sigma_yaw > self.max_sigma_yaw:
@@ -595,6 +599,31 @@ class DockFilter:
             self._reject_hold_since = None
             self._reject_hold_reason = ""
         self._frozen = frozen and self._mu is not None
+
+    def seed(self, t: float, belief: Pose2D) -> bool:
+        """Start the belief at ``belief`` (W_T_D, a dock hint) at time ``t`` [s], uninitialised only.
+
+        Its covariance is ``hint_sigma_*``: estimates then refine it as they would any coarse
+        belief (the jump bounds widen with P). False, and nothing changes, if the filter already
+        has a belief or ``belief`` is not finite or beyond the physical bounds.
+        """
+        if self._mu is not None:
+            return False
+        try:
+            mu = np.array([float(belief.x), float(belief.y), wrap_angle(float(belief.yaw))])
+            t = float(t)
+        except (TypeError, ValueError, AttributeError):
+            return False
+        if not (np.all(np.isfinite(mu)) and math.isfinite(t) and max(abs(mu[0]), abs(mu[1])) <= MAX_POSE_COORDINATE):
+            return False
+        c = self.config
+        self._mu = mu
+        self._P = np.diag([c.hint_sigma_position ** 2, c.hint_sigma_position ** 2, c.hint_sigma_yaw ** 2])
+        self._t_belief = t
+        self._accepted_now(t)
+        self._frozen = c.mode == "first_estimate"
+        self.last_reason = "seeded from a dock hint at (%.2f, %.2f, %.1f deg)" % (mu[0], mu[1], math.degrees(mu[2]))
+        return True
 
     def state(self, t: float) -> FilterState:
         """Snapshot at time ``t`` [s]: belief, hold flag (staleness is judged against ``t``), counters.

@@ -42,8 +42,9 @@ _MODE_NAMES = {FIRST_FRAME: "first_estimate", EVERY_FRAME: "every_frame"}
 #: Longest step [s] between two cycles counted toward the goal's timeout (a clock jump counts this, or nothing).
 MAX_STEP = 1.0
 
-#: The hint's fate, said in every result: the dock filter has no way yet to be seeded from a pose.
-HINT_NOT_USED = "dock hint not used yet (the filter cannot be seeded from a pose)"
+#: Said in the result of a goal whose hint could not seed the filter (it already had a belief, or the
+#: hint was not finite).
+HINT_NOT_USED = "dock hint not used (the dock filter already had a belief, or the hint was not a pose)"
 
 
 def filter_mode(goal_mode: int, configured: str) -> str:
