@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import os
 
 import numpy as np
@@ -209,8 +210,6 @@ def test_cli_says_up_front_how_many_images_and_about_how_long(source, tmp_path, 
 
 
 def test_line_progress_prints_at_most_every_interval_and_the_end():
-    import io
-
     now = [0.0]
     buf = io.StringIO()
     p = augment.LineProgress(buf, interval=30.0, clock=lambda: now[0])
@@ -224,8 +223,6 @@ def test_line_progress_prints_at_most_every_interval_and_the_end():
 
 
 def test_estimate_is_of_the_right_size(source, tmp_path):
-    from usv_docking.dataset.store import load_dataset
-
     cfg = augment.load_config(CONFIG_YAML)
     scene = load_dataset([source]).scenes[0]
     image = scene.image_path(scene.records[0])

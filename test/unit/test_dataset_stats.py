@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 import pytest
+import yaml
 from test_dataset_fixtures import write_scene
 
 from usv_docking.dataset import stats
@@ -58,8 +59,6 @@ def test_stats_cli_text_and_yaml(dataset, capsys):
     out = capsys.readouterr().out
     assert "distance:" in out and "speed:" in out
     assert stats.main([dataset, "--yaml", "--no-images"]) == 0
-    import yaml
-
     data = yaml.safe_load(capsys.readouterr().out)
     assert data["pairs"] == 65 and set(data["scenes"]) == {"scene_000", "scene_001", "scene_002"}
     assert stats.main([os.path.join(dataset, "scene_002")]) == 1  # no pairs

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 import os
+import shutil
 import signal
 import struct
 import subprocess
@@ -19,6 +20,7 @@ import pytest
 from test_dataset_fixtures import DOCK, SMALL_H, SMALL_W, make_image, make_meta, make_pair, write_scene
 
 from usv_docking.dataset import store
+from usv_docking.dataset.labels import LabelerConfig, OdometrySample, PairLabeler
 from usv_docking.dataset.store import (
     COLUMNS,
     DatasetError,
@@ -582,8 +584,6 @@ def test_a_nul_in_the_header_is_a_dataset_error(tmp_path):
 def test_a_scene_whose_images_folder_is_a_file_is_not_resumed(tmp_path):
     path = str(tmp_path / "scene_000")
     write_scene(path, 2)
-    import shutil
-
     shutil.rmtree(os.path.join(path, "images"))
     with open(os.path.join(path, "images"), "w") as f:
         f.write("not a folder\n")
@@ -659,8 +659,6 @@ def test_update_counts(tmp_path):
 
 def test_labeler_to_writer_end_to_end_with_a_mount(tmp_path):
     # The data_logger's path: PairLabeler result -> SceneWriter.append; the reader re-derives every label.
-    from usv_docking.dataset.labels import LabelerConfig, OdometrySample, PairLabeler
-
     mount = Pose2D(-0.45, 0.02, 0.0)
     cfg = LabelerConfig(image_width=SMALL_W, image_height=SMALL_H, min_translation=0.05, min_yaw=0.05)
     lab = PairLabeler(cfg, camera_T_base=mount)

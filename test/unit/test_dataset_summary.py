@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from usv_docking.dataset.labels import REASONS
 from usv_docking.dataset.summary import HINTS, dominant_reason, pair_summary
 
 pytestmark = pytest.mark.py38
@@ -41,7 +42,5 @@ def test_since_summarises_only_what_came_after():
 
 
 def test_every_rejection_reason_has_a_hint():
-    from usv_docking.dataset.labels import REASONS
-
     assert set(REASONS) <= set(HINTS)
     assert all(HINTS[r] for r in REASONS)

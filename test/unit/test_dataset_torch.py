@@ -13,7 +13,7 @@ pd = pytest.importorskip("pandas")
 torch = pytest.importorskip("torch")
 from test_dataset_fixtures import write_scene  # noqa: E402
 
-from usv_docking.dataset.store import load_dataset  # noqa: E402
+from usv_docking.dataset.store import DatasetError, SceneWriter, load_dataset, load_scene, read_png  # noqa: E402
 from usv_docking.dataset.torch_dataset import (  # noqa: E402
     DockingDataset,
     LabelNormalizer,
@@ -43,8 +43,6 @@ def test_pandas_three_line_load(dataset_dir):
 
 
 def test_store_png_reads_identically_with_opencv(dataset_dir):
-    from usv_docking.dataset.store import read_png
-
     path = os.path.join(dataset_dir, "scene_002", "images", "000001.png")
     assert np.array_equal(cv2.imread(path, cv2.IMREAD_UNCHANGED), read_png(path))
 
@@ -130,10 +128,7 @@ def test_augmented_copies_stay_with_their_source(tmp_path):
     root = str(tmp_path)
     write_scene(os.path.join(root, "scene_000"), 10)
     # A hand-made "augmented" scene: rows 0..9 are copies of scene_000's rows.
-    from usv_docking.dataset.store import SceneWriter
-    from usv_docking.dataset.store import load_scene as ls
-
-    src = ls(os.path.join(root, "scene_000"))
+    src = load_scene(os.path.join(root, "scene_000"))
     with SceneWriter(
         os.path.join(root, "scene_000__fog"), src.meta, extra_columns=("augmentation", "source_scene", "source_index")
     ) as w:
@@ -171,8 +166,6 @@ def test_bad_images_are_skipped_and_counted_never_raised_mid_epoch(tmp_path):
 
 
 def test_no_readable_image_at_all_is_a_dataset_error(tmp_path):
-    from usv_docking.dataset.store import DatasetError
-
     root = str(tmp_path / "data")
     write_scene(os.path.join(root, "scene_000"), 2)
     ds = DockingDataset(root)
