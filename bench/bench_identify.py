@@ -35,7 +35,7 @@ import yaml  # noqa: E402
 from usv_docking.control.identify import PwmMap, fit, plot_fit, read_bag, write_overlay  # noqa: E402
 from usv_docking.geometry import Pose2D  # noqa: E402
 from usv_docking.hostinfo import machine_description  # noqa: E402
-from usv_docking.nodes.trial import free_port  # noqa: E402
+from usv_docking.loopback import free_port, master_env  # noqa: E402
 from usv_docking.sim.config import load_boat_config, load_world_config  # noqa: E402
 from usv_docking.sim.world import Scene  # noqa: E402
 
@@ -82,8 +82,7 @@ def record(bag: str, rtf: float, seed: int, overlay: str = "", timeout: float = 
     if os.path.exists(bag):
         os.remove(bag)
     port = free_port()
-    env = dict(os.environ, ROS_MASTER_URI="http://localhost:%d" % port, ROS_IP="127.0.0.1",
-               ROS_HOSTNAME="localhost")
+    env = master_env(port)
     start = start_across_current(seed)
     cmd = ["roslaunch", "-p", str(port), "usv_docking", "step_test.launch", "source:=sim",
            "realtime_factor:=%g" % rtf, "seed:=%d" % seed, "bag:=%s" % bag,

@@ -79,7 +79,7 @@ _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(_ROOT, "src"))
 
 from usv_docking.hostinfo import machine_description  # noqa: E402
-from usv_docking.nodes.trial import free_port  # noqa: E402
+from usv_docking.loopback import free_port, master_env  # noqa: E402
 
 DEFAULT_OUTPUT = os.path.join(_ROOT, "bench", "results", "ndpe_node.json")
 #: The direct-regression model (the baseline beside the shipped keypoint estimator, bench/bench_ndpe.py).
@@ -368,7 +368,7 @@ def one_run(model: str, args: argparse.Namespace, seed: int, feed: str = "replay
     """sim.launch with ndpe_node on ``model`` under a fresh master, fed by ``feed``; one measured window."""
     replay, rate = FEEDS[feed]
     port = free_port()
-    env = dict(os.environ, ROS_MASTER_URI="http://localhost:%d" % port, ROS_IP="127.0.0.1", ROS_HOSTNAME="localhost")
+    env = master_env(port)
     home = env.get("ROS_HOME", os.path.expanduser("~/.ros"))
     os.makedirs(home, exist_ok=True)
     cmd = ["roslaunch", "-p", str(port), "usv_docking", "sim.launch", "dock:=true", "estimator:=ndpe",

@@ -3,20 +3,18 @@
 from __future__ import annotations
 
 import contextlib
-import os
 import socket
 import subprocess
 import time
 
-from usv_docking.nodes.trial import free_port  # noqa: F401 — re-exported for the tests
+from usv_docking.loopback import free_port, master_env  # free_port: re-exported for the tests
 
 
 @contextlib.contextmanager
 def rosmaster(timeout: float = 20.0):
     """Start `rosmaster --core` on a free loopback port; yield an env dict pointing at it."""
     port = free_port()
-    env = dict(os.environ, ROS_MASTER_URI="http://localhost:%d" % port, ROS_IP="127.0.0.1",
-               ROS_HOSTNAME="localhost")
+    env = master_env(port)
     proc = subprocess.Popen(["rosmaster", "--core", "-p", str(port)], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:

@@ -3,17 +3,12 @@
 from __future__ import annotations
 
 import os
-import socket
 
 import torch
 import torch.multiprocessing as mp
 from test_ndpe_synth import write_synthetic_scene
 
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from usv_docking.loopback import free_port
 
 
 def _rank_main(rank: int, world: int, port: int, data: str, out: str, cache: str, result_dir: str) -> None:
@@ -61,7 +56,7 @@ def test_two_cpu_processes_train_to_identical_weights(tmp_path):
     write_synthetic_scene(os.path.join(data, "scene_000"), 20, height=40, width=40, seed=0)
     out, cache, res = str(tmp_path / "out"), str(tmp_path / "cache"), str(tmp_path / "res")
     os.makedirs(res)
-    mp.spawn(_rank_main, args=(2, _free_port(), data, out, cache, res), nprocs=2, join=True)
+    mp.spawn(_rank_main, args=(2, free_port(), data, out, cache, res), nprocs=2, join=True)
     r0 = torch.load(os.path.join(res, "rank0.pt"), weights_only=True)
     r1 = torch.load(os.path.join(res, "rank1.pt"), weights_only=True)
     assert r0["world"] == 2 and r1["world"] == 2

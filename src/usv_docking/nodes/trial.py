@@ -18,29 +18,27 @@ from __future__ import annotations
 
 import argparse
 import bisect
-import contextlib
 import json
 import math
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
 from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
+import yaml
+
+from usv_docking.geometry import pose2d_from_pose_msg, relative_pose
+from usv_docking.loop.starts import start_set
+from usv_docking.loopback import free_port, master_env
+from usv_docking.pbvs.success import docking_success
 from usv_docking.pbvs.supervisor import RULES
+from usv_docking.viz.report import REPORT_TOPICS, write_report
 
 CONTACT_LIMIT = 0.5  # [m/s]
-
-
-def free_port() -> int:
-    """A free TCP port on loopback (for a private ROS master); the one helper tests and benches use."""
-    with contextlib.closing(socket.socket(socket.AF_INET, socket.SOCK_STREAM)) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 #: The bulky fields of a trial's result, left out of its one-line record (:func:`outcome_record`).
@@ -184,7 +182,7 @@ def run_trial(seed: int, start: List[float], estimator: str = "oracle", timeout:
     :func:`usv_docking.viz.report.write_report`.
     """
     port = free_port()
-    env = dict(os.environ, ROS_MASTER_URI="http://localhost:%d" % port, ROS_IP="127.0.0.1", ROS_HOSTNAME="localhost")
+    env = master_env(port)
     home = env.get("ROS_HOME", os.path.expanduser("~/.ros"))
     os.makedirs(home, exist_ok=True)
     if camera is None:
@@ -198,8 +196,6 @@ def run_trial(seed: int, start: List[float], estimator: str = "oracle", timeout:
     launch = subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT)
     recorder = None
     if bag:
-        from usv_docking.viz.report import REPORT_TOPICS
-
         os.makedirs(os.path.dirname(os.path.abspath(bag)), exist_ok=True)
         recorder = subprocess.Popen(["rosbag", "record", "--lz4", "-O", bag, "__name:=trial_record"]
                                     + list(REPORT_TOPICS), env=env, stdout=log, stderr=subprocess.STDOUT)
@@ -222,13 +218,13 @@ def run_trial(seed: int, start: List[float], estimator: str = "oracle", timeout:
 
 def _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_estimates=False) -> Dict:
     os.environ.update({k: env[k] for k in ("ROS_MASTER_URI", "ROS_IP", "ROS_HOSTNAME")})
+    # rospy and the messages here: only the watch needs a ROS install; the helpers above also run
+    # on the boat's Python 3.8 without one (test_trial_latency).
     import rospy
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
 
-    from usv_docking.geometry import pose2d_from_pose_msg, relative_pose
     from usv_docking.msg import ContactEvent, DockingState, DockPoseEstimate, ThrustCommand
-    from usv_docking.pbvs.success import docking_success
 
     names = {DockingState.PHASE_IDLE: "IDLE", DockingState.PHASE_SEARCH: "SEARCH",
              DockingState.PHASE_APPROACH: "APPROACH", DockingState.PHASE_ALIGN: "ALIGN",
@@ -397,8 +393,6 @@ def main(argv=None) -> int:
         extra.append("rviz:=true")
     seed, start, wind, current, variation = a.seed, a.start, a.wind, a.current, None
     if a.variation:
-        import yaml
-
         try:
             variation = yaml.safe_load(a.variation)
         except yaml.YAMLError as e:
@@ -406,8 +400,6 @@ def main(argv=None) -> int:
         if not isinstance(variation, dict):
             p.error("--variation wants a mapping, e.g. '{mass_scale: 1.2}', got %r" % a.variation)
     if a.from_set:
-        from usv_docking.loop.starts import start_set
-
         try:
             k = int(a.from_set[1])
             s = start_set(a.from_set[0], k + 1)[k]
@@ -437,8 +429,6 @@ def main(argv=None) -> int:
     if a.json:
         print(json.dumps(outcome_record(r)))
     if a.report:
-        from usv_docking.viz.report import write_report
-
         print("docking_trial: report %s (bag %s)" % (write_report(bag, a.report, title="docking_trial seed %d, %s"
                                                                    % (seed, a.estimator)), bag))
     return 0 if r["success"] else 1
