@@ -32,8 +32,16 @@ import tempfile
 from typing import Any, Callable, Dict, List, Tuple
 
 import numpy as np
+import torch
 
+from usv_docking.dock_model import load_dock_model
 from usv_docking.fuzz.core import Report
+from usv_docking.ndpe.checkpoint import LabelStats, make_checkpoint, state_dict_sha256
+from usv_docking.ndpe.estimators import load_estimator
+from usv_docking.ndpe.keypoint_estimator import build_checkpoint
+from usv_docking.ndpe.keypoint_model import KeypointNet
+from usv_docking.ndpe.model import build_model
+from usv_docking.ndpe.preprocess import NdpeError, PreprocessError, PreprocessParams
 
 __all__ = ["fuzz_checkpoint", "FILE_DAMAGE", "CRAFTS"]
 
@@ -42,8 +50,6 @@ _KW = {"widths": [8, 8, 16, 16, 32], "hidden": 32, "pool": 2}
 
 
 def _values() -> List[Any]:
-    import torch
-
     return [-1, 0, 1, 2, 3, 7, 255, 2 ** 31, 2 ** 63 - 1, 10 ** 30, -10 ** 12, 0.5, -0.0, 1e-300, 1e308,
             float("nan"), float("inf"), -float("inf"), True, False, None, "", "x", "resnet_lite", "vgg19",
             "keypoint_net", "center_square", "horizon_band", "mc_dropout", "usv_docking.ndpe/1", "9" * 1000,
@@ -117,8 +123,6 @@ def _nan(ck: Dict[str, Any], rng: random.Random, values: List[Any]) -> str:
 
 
 def _reshape(ck: Dict[str, Any], rng: random.Random, values: List[Any]) -> str:
-    import torch
-
     k = _weights(ck, rng, floating=False)
     shape = list(ck["model_state"][k].shape) or [1]
     shape[rng.randrange(len(shape))] += rng.choice([-1, 1, 7])
@@ -127,8 +131,6 @@ def _reshape(ck: Dict[str, Any], rng: random.Random, values: List[Any]) -> str:
 
 
 def _recast(ck: Dict[str, Any], rng: random.Random, values: List[Any]) -> str:
-    import torch
-
     k = _weights(ck, rng, floating=False)
     dtype = rng.choice([torch.float16, torch.float64, torch.int32, torch.bool, torch.complex64, torch.uint8])
     ck["model_state"][k] = ck["model_state"][k].to(dtype)
@@ -142,8 +144,6 @@ def _not_a_tensor(ck: Dict[str, Any], rng: random.Random, values: List[Any]) -> 
 
 
 def _keys(ck: Dict[str, Any], rng: random.Random, values: List[Any]) -> str:
-    import torch
-
     state = ck["model_state"]
     k = _weights(ck, rng, floating=False)
     how = rng.choice(["rename", "extra", "int_key", "drop"])
@@ -193,15 +193,6 @@ FILE_DAMAGE: Dict[str, Callable[[bytes, random.Random, bytes], bytes]] = {
 
 
 def _bases() -> Dict[str, Dict[str, Any]]:
-    import torch
-
-    from usv_docking.dock_model import load_dock_model
-    from usv_docking.ndpe.checkpoint import LabelStats, make_checkpoint
-    from usv_docking.ndpe.keypoint_estimator import build_checkpoint
-    from usv_docking.ndpe.keypoint_model import KeypointNet
-    from usv_docking.ndpe.model import build_model
-    from usv_docking.ndpe.preprocess import PreprocessParams
-
     torch.manual_seed(0)
     model = build_model("resnet_lite", **_KW).eval()
     reg = make_checkpoint(model, "resnet_lite", _KW, LabelStats((3.0, 0.5, 0.1), (2.0, 1.0, 0.3)),
@@ -212,16 +203,12 @@ def _bases() -> Dict[str, Dict[str, Any]]:
 
 
 def _saved(ck: Dict[str, Any]) -> bytes:
-    import torch
-
     buf = io.BytesIO()
     torch.save(ck, buf)
     return buf.getvalue()
 
 
 def _loaded_weights_sha(est: Any) -> str:
-    from usv_docking.ndpe.checkpoint import state_dict_sha256
-
     net = getattr(est, "net", None) or est.model
     return state_dict_sha256(net.state_dict())
 
@@ -234,12 +221,6 @@ def _metadata(kind: str, ck: Dict[str, Any]) -> Any:
 
 def fuzz_checkpoint(report: Report, size: str, seed: int) -> None:
     """The ``checkpoint`` target (module docstring)."""
-    import torch
-
-    from usv_docking.ndpe.checkpoint import state_dict_sha256
-    from usv_docking.ndpe.estimators import load_estimator
-    from usv_docking.ndpe.preprocess import NdpeError, PreprocessError
-
     rng = random.Random(seed)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)

@@ -12,6 +12,8 @@ import sys
 import time
 from typing import Any, Callable, Counter, Dict, List, NamedTuple, Optional, Sequence
 
+from usv_docking.hostinfo import machine_description
+
 __all__ = ["SIZES", "TARGETS", "Bar", "Report", "run_target", "failures", "main"]
 
 #: ``full``: the size the committed results use (at most ~2 min per target on 2 busy cores);
@@ -171,8 +173,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     broken += ["%s: %s = %s (want %s)" % (name, b["name"], b["value"], b["want"])
                for name, t in kept.items() for b in t.get("bars", []) if not b.get("pass")]
     if args.output:
-        from usv_docking.hostinfo import machine_description
-
         targets = dict(kept)
         targets.update((r.target, r.to_dict()) for r in reports)
         doc = {"tool": "python -m usv_docking.fuzz", "size": size, "seed": args.seed, "date": _now(),

@@ -19,13 +19,29 @@ are written. Each scene also records the true label (``true_x``, ``true_y``,
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
+from usv_docking.control.cascade import (
+    BodyTwist,
+    CascadeController,
+    ControlInputs,
+    ManualCommand,
+    Mode,
+    StampedGoal,
+)
+from usv_docking.dataset.labels import LabelerConfig, OdometrySample, PairLabeler
+from usv_docking.dataset.store import SceneMeta, SceneWriter, next_scene_dir
 from usv_docking.geometry import Pose2D, relative_pose, wrap_angle
+from usv_docking.pbvs.dock_filter import DockEstimate, DockFilter
+from usv_docking.pbvs.supervisor import ABORTED, DOCKED, DockingSupervisor, sync_filter
+from usv_docking.sim.config import load_boat_config, load_world_config
+from usv_docking.sim.simulation import Simulation
+from usv_docking.sim.world import Scene
 
 __all__ = ["DockingDriver", "Explorer", "ExplorerConfig", "generate"]
 
@@ -124,10 +140,6 @@ class DockingDriver:
     """
 
     def __init__(self, dock: Pose2D, seed: int = 0, offset_sigma: Tuple[float, float, float] = (0.1, 0.1, 0.06)):
-        from usv_docking.control.cascade import CascadeController
-        from usv_docking.pbvs.dock_filter import DockFilter
-        from usv_docking.pbvs.supervisor import DockingSupervisor
-
         rng = np.random.default_rng([int(seed), 91])
         dx, dy, dyaw = (float(rng.normal(0.0, s)) for s in offset_sigma)
         self.dock = dock.compose(Pose2D.make(dx, dy, dyaw))  # what this run believes
@@ -142,10 +154,6 @@ class DockingDriver:
 
     def step(self, t: float, world_T_base: Pose2D, surge: float, yaw_rate: float):
         """The :class:`~usv_docking.control.cascade.ControlOutput` for now (50 Hz callers)."""
-        from usv_docking.control.cascade import BodyTwist, ControlInputs, Mode, StampedGoal
-        from usv_docking.pbvs.dock_filter import DockEstimate
-        from usv_docking.pbvs.supervisor import sync_filter
-
         if not self._started:
             self.supervisor.start(t)
             self._started = True
@@ -188,15 +196,7 @@ def generate(out_dir: str, pairs: int, seed: int = 0, pairs_per_scene: int = 400
     """
     if not 0.0 <= docking_fraction <= 1.0:
         raise ValueError("docking_fraction must be in [0, 1], got %r" % (docking_fraction,))
-    from usv_docking.control.cascade import CascadeController, ControlInputs, ManualCommand, Mode
-    from usv_docking.dataset.labels import LabelerConfig, OdometrySample, PairLabeler
-    from usv_docking.dataset.store import SceneMeta, SceneWriter, next_scene_dir
-    from usv_docking.pbvs.supervisor import ABORTED, DOCKED
-    from usv_docking.sim.config import load_boat_config, load_world_config
-    from usv_docking.sim.simulation import Simulation
-    from usv_docking.sim.world import Scene
-
-    try:
+    try:  # tqdm here: only the generator shows progress, and it is optional
         from tqdm import tqdm
     except ImportError:  # progress is optional
         tqdm = None
@@ -287,8 +287,6 @@ def generate(out_dir: str, pairs: int, seed: int = 0, pairs_per_scene: int = 400
 
 def main(argv=None) -> int:
     """CLI: ``sim_dataset OUT --pairs N [--seed S] [--pairs-per-scene M]``."""
-    import argparse
-
     p = argparse.ArgumentParser(prog="sim_dataset", description=__doc__.split("\n\n")[0])
     p.add_argument("out", help="dataset folder to write scene_NNN folders into")
     p.add_argument("--pairs", type=int, default=2000, help="image-label pairs in all [default: 2000]")
