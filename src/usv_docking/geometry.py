@@ -14,10 +14,8 @@ Nothing here imports rospy: ROS messages are read by duck typing
 
 from __future__ import annotations
 
-import bisect
-import collections
 import math
-from typing import Deque, Iterable, NamedTuple, Optional, Sequence, Tuple
+from typing import NamedTuple, Sequence, Tuple
 
 import numpy as np
 
@@ -35,8 +33,6 @@ __all__ = [
     "pose2d_from_odometry",
     "transform3d_from_pose_msg",
     "relative_pose",
-    "interpolate_pose",
-    "PoseBuffer",
 ]
 
 TWO_PI = 2.0 * math.pi
@@ -283,80 +279,3 @@ def pose2d_from_odometry(odom) -> Pose2D:
 def relative_pose(world_T_base: Pose2D, world_T_dock: Pose2D) -> Pose2D:
     """The paper's label dT = B_T_D = (W_T_B)^-1 * W_T_D: the dock seen from the boat."""
     return world_T_base.inverse().compose(world_T_dock)
-
-
-def interpolate_pose(t: float, t0: float, p0: Pose2D, t1: float, p1: Pose2D) -> Pose2D:
-    """Pose at time ``t`` between two stamped samples.
-
-    Position is interpolated linearly and yaw along the shorter arc. ``t`` must
-    lie in [t0, t1] (no extrapolation: a stale sample is an error, not a guess).
-    """
-    check_finite("stamps", t, t0, t1)
-    if t1 < t0:
-        raise GeometryError("samples out of order: t0=%.9f > t1=%.9f" % (t0, t1))
-    if not (t0 <= t <= t1):
-        raise GeometryError("t=%.9f outside [%.9f, %.9f]: would extrapolate" % (t, t0, t1))
-    if t1 == t0:
-        return p0
-    a = (t - t0) / (t1 - t0)
-    dyaw = wrap_angle(p1.yaw - p0.yaw)
-    return Pose2D.make(p0.x + a * (p1.x - p0.x), p0.y + a * (p1.y - p0.y), p0.yaw + a * dyaw)
-
-
-class PoseBuffer:
-    """A bounded, time-ordered buffer of stamped SE(2) poses with interpolated look-up.
-
-    Used where a pose is needed at an image's stamp (the odometry arrives at
-    200 Hz, the image later). Times are plain float seconds, passed in.
-    """
-
-    def __init__(self, maxlen: int = 2000):
-        if maxlen < 2:
-            raise ValueError("PoseBuffer needs room for at least two samples")
-        self._t: Deque[float] = collections.deque(maxlen=maxlen)
-        self._p: Deque[Pose2D] = collections.deque(maxlen=maxlen)
-
-    def __len__(self) -> int:
-        return len(self._t)
-
-    def clear(self) -> None:
-        self._t.clear()
-        self._p.clear()
-
-    def add(self, t: float, pose: Pose2D) -> None:
-        """Append a sample; a sample older than the newest one is rejected (clock went back)."""
-        check_finite("stamp", t)
-        if self._t and t < self._t[-1]:
-            raise GeometryError("sample at %.9f is older than the newest (%.9f)" % (t, self._t[-1]))
-        self._t.append(t)
-        self._p.append(pose)
-
-    def extend(self, samples: Iterable[Tuple[float, Pose2D]]) -> None:
-        for t, p in samples:
-            self.add(t, p)
-
-    def latest(self) -> Optional[Tuple[float, Pose2D]]:
-        if not self._t:
-            return None
-        return self._t[-1], self._p[-1]
-
-    def lookup(self, t: float, tolerance: float = 0.0) -> Pose2D:
-        """Interpolated pose at ``t``.
-
-        A ``t`` up to ``tolerance`` seconds outside the buffered span returns the
-        nearest end sample; further out raises :class:`GeometryError`.
-        """
-        check_finite("stamp", t)
-        if not self._t:
-            raise GeometryError("no pose samples buffered")
-        ts = self._t
-        if t <= ts[0]:
-            if ts[0] - t <= tolerance:
-                return self._p[0]
-            raise GeometryError("t=%.9f is %.3f s before the oldest sample" % (t, ts[0] - t))
-        if t >= ts[-1]:
-            if t - ts[-1] <= tolerance:
-                return self._p[-1]
-            raise GeometryError("t=%.9f is %.3f s after the newest sample" % (t, t - ts[-1]))
-        i = bisect.bisect_left(ts, t)
-        return interpolate_pose(t, ts[i - 1], self._p[i - 1], ts[i], self._p[i])

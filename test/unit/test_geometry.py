@@ -13,9 +13,7 @@ from hypothesis import strategies as st
 from usv_docking.geometry import (
     GeometryError,
     Pose2D,
-    PoseBuffer,
     Transform3D,
-    interpolate_pose,
     pose2d_from_odometry,
     pose2d_from_pose_msg,
     quaternion_from_rpy,
@@ -249,59 +247,3 @@ def test_se3_from_transform_message():
 def test_se3_rejects_non_finite():
     with pytest.raises(GeometryError):
         Transform3D(np.eye(3), (0, float("nan"), 0))
-
-
-# --- interpolation between stamped samples -------------------------------------
-
-
-def test_interpolate_midpoint_and_short_arc():
-    p0 = Pose2D.make(0, 0, math.radians(170))
-    p1 = Pose2D.make(2, 4, math.radians(-170))
-    p = interpolate_pose(1.5, 1.0, p0, 2.0, p1)
-    assert (p.x, p.y) == pytest.approx((1.0, 2.0))
-    # The short way round from 170 to -170 deg passes through 180, not 0.
-    assert abs(wrap_angle(p.yaw - math.pi)) < 1e-9
-
-
-@given(poses, poses, st.floats(min_value=0.0, max_value=1.0))
-def test_interpolate_endpoints_and_bounds(p0, p1, a):
-    assert_pose_close(interpolate_pose(10.0, 10.0, p0, 11.0, p1), p0)
-    assert_pose_close(interpolate_pose(11.0, 10.0, p0, 11.0, p1), p1, tol=1e-6)
-    p = interpolate_pose(10.0 + a, 10.0, p0, 11.0, p1)
-    lo, hi = min(p0.x, p1.x), max(p0.x, p1.x)
-    assert lo - 1e-6 <= p.x <= hi + 1e-6
-
-
-def test_interpolate_refuses_to_extrapolate():
-    p0, p1 = Pose2D.make(0, 0, 0), Pose2D.make(1, 0, 0)
-    with pytest.raises(GeometryError):
-        interpolate_pose(2.5, 1.0, p0, 2.0, p1)
-    with pytest.raises(GeometryError):
-        interpolate_pose(1.5, 2.0, p1, 1.0, p0)
-
-
-def test_pose_buffer_lookup():
-    buf = PoseBuffer(maxlen=100)
-    for i in range(10):
-        buf.add(i * 0.005, Pose2D.make(i * 0.01, 0.0, 0.0))
-    assert buf.lookup(0.0125).x == pytest.approx(0.025)
-    assert buf.lookup(0.045, tolerance=0.0).x == pytest.approx(0.09)
-    assert buf.lookup(0.046, tolerance=0.01).x == pytest.approx(0.09)
-    with pytest.raises(GeometryError):
-        buf.lookup(0.2, tolerance=0.01)
-    with pytest.raises(GeometryError):
-        buf.lookup(-1.0)
-    with pytest.raises(GeometryError):
-        buf.add(0.001, Pose2D.identity())  # older than the newest: clock went back
-    assert len(buf) == 10
-    assert buf.latest()[0] == pytest.approx(0.045)
-
-
-def test_pose_buffer_is_bounded_and_empty_lookup_fails():
-    buf = PoseBuffer(maxlen=5)
-    with pytest.raises(GeometryError):
-        buf.lookup(0.0)
-    buf.extend((float(i), Pose2D.identity()) for i in range(20))
-    assert len(buf) == 5
-    with pytest.raises(GeometryError):
-        buf.lookup(3.0)
