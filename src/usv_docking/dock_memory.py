@@ -16,13 +16,14 @@ from __future__ import annotations
 
 from typing import NamedTuple, Optional, Sequence
 
+from .errors import ConfigurationError
 from .geometry import GeometryError, Pose2D, relative_pose
 
 #: Where W_T_D comes from.
 DOCK_SOURCES = ("first_odometry", "param", "service")
 
 
-class DockMemoryError(ValueError):
+class DockMemoryError(ConfigurationError):
     """Bad configuration of the dock memory (unknown source, malformed pose)."""
 
 

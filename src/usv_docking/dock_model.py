@@ -35,13 +35,15 @@ from typing import List, Optional, Sequence, Tuple
 import numpy as np
 import yaml
 
+from usv_docking.errors import ConfigurationError
+
 __all__ = ["DockModel", "DockModelError", "PAPER_GRID", "load_dock_model", "default_dock_path"]
 
 #: The paper's dock: 16 blocks in a U around a 3 x 3 docking area, open at row 0.
 PAPER_GRID = ("#...#", "#...#", "#...#", "#####", "#####")
 
 
-class DockModelError(ValueError):
+class DockModelError(ConfigurationError):
     """A dock model file that cannot be used (missing key, bad grid, bad value)."""
 
 

@@ -32,6 +32,8 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any, Dict, Mapping, Optional, Tuple
 
+from usv_docking.errors import ConfigurationError
+
 __all__ = [
     "ControlError",
     "ControlInputError",
@@ -58,7 +60,7 @@ class ControlInputError(ControlError, ValueError):
     """An input to a controller that cannot be used (NaN/inf, wrong type)."""
 
 
-class ControlConfigError(ControlError, ValueError):
+class ControlConfigError(ControlError, ConfigurationError):
     """A gain, limit or other configuration value that is missing, mistyped or out of range."""
 
 

@@ -19,12 +19,14 @@ from __future__ import annotations
 
 from typing import Dict, Optional
 
+from usv_docking.errors import ConfigurationError
+
 WAIT = "wait"
 NEXT_SCENE = "next_scene"
 FINISH = "finish"
 
 
-class CyclerError(ValueError):
+class CyclerError(ConfigurationError):
     """A pairs / pairs_per_scene value that cannot work."""
 
 

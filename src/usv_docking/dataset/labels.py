@@ -41,6 +41,7 @@ from typing import Any, Dict, Iterable, Mapping, NamedTuple, Optional, Sequence,
 
 import numpy as np
 
+from usv_docking.errors import ConfigurationError
 from usv_docking.geometry import (
     GeometryError,
     Pose2D,
@@ -50,6 +51,7 @@ from usv_docking.geometry import (
 )
 
 __all__ = [
+    "LabelConfigError",
     "LabelError",
     "REASON_BAD_ENCODING",
     "REASON_BAD_IMAGE_SIZE",
@@ -85,6 +87,10 @@ __all__ = [
 
 class LabelError(ValueError):
     """A labeler configuration or input that cannot be used at all (not a per-pair rejection)."""
+
+
+class LabelConfigError(LabelError, ConfigurationError):
+    """A labeler configuration (filter threshold, unknown key) that cannot be used."""
 
 
 # Rejection reasons: the names of the counters, stable because they end up on
@@ -196,17 +202,17 @@ class LabelerConfig:
         for name in ("max_position_variance", "max_yaw_variance", "max_abs_skew", "max_distance"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
-                raise LabelError("%s must be a positive number or None, got %r" % (name, v))
+                raise LabelConfigError("%s must be a positive number or None, got %r" % (name, v))
         for name in ("min_translation", "min_yaw"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
-                raise LabelError("%s must be >= 0, got %r" % (name, v))
+                raise LabelConfigError("%s must be >= 0, got %r" % (name, v))
         for name in ("image_width", "image_height"):
             v = getattr(self, name)
             if v is not None and (int(v) != v or v <= 0):
-                raise LabelError("%s must be a positive integer or None, got %r" % (name, v))
+                raise LabelConfigError("%s must be a positive integer or None, got %r" % (name, v))
         if not self.image_encoding:
-            raise LabelError("image_encoding must not be empty")
+            raise LabelConfigError("image_encoding must not be empty")
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "LabelerConfig":
@@ -214,7 +220,7 @@ class LabelerConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise LabelError(
+            raise LabelConfigError(
                 "unknown labeler parameter(s): %s (known: %s)" % (", ".join(unknown), ", ".join(sorted(known)))
             )
         return cls(**dict(values))

@@ -50,6 +50,7 @@ from usv_docking.dataset.labels import (
 )
 from usv_docking.dataset.store import DEFAULT_PNG_LEVEL, DatasetError, SceneMeta, SceneWriter, next_scene_dir
 from usv_docking.dock_memory import DOCK_SOURCES, DockMemory, pose_from_param
+from usv_docking.errors import ConfigurationError
 from usv_docking.geometry import GeometryError, Pose2D
 
 __all__ = [
@@ -69,7 +70,7 @@ __all__ = [
 ]
 
 
-class RecorderError(ValueError):
+class RecorderError(ConfigurationError):
     """A logger/labeler configuration that cannot be used (bad parameter, scene that cannot be resumed)."""
 
 

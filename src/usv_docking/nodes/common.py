@@ -10,13 +10,21 @@ from typing import Any, Callable, Optional
 import rospy
 import tf2_ros
 
+from usv_docking.errors import ConfigurationError
+from usv_docking.pbvs import PbvsConfigError
+
 #: The tf2 look-up failures a node expects (no transform yet, a broken tree, a
 #: stamp outside the buffer), caught by name: anything else is a bug.
 TF_ERRORS = (tf2_ros.LookupException, tf2_ros.ConnectivityException, tf2_ros.ExtrapolationException)
 
 
-class ConfigError(ValueError):
+class ConfigError(ConfigurationError):
     """A node's configuration cannot be used; the node logs it once and exits non-zero."""
+
+
+#: What :func:`run_node` reports as bad configuration: :class:`ConfigurationError`, which every
+#: library's configuration error derives from, and PbvsConfigError, until it derives from it too.
+CONFIG_ERRORS = (ConfigurationError, PbvsConfigError)
 
 
 def param(name: str, default=None, kind=None):
@@ -81,13 +89,15 @@ def run_node(name: str, build, anonymous: bool = False) -> None:
     one (a node with its own loop, like the simulator), else by ``rospy.spin()``.
 
     ``build`` reads its parameters and raises :class:`ConfigError` (or a
-    library's ValueError subclass) on bad configuration: the node logs one
-    clear error and exits non-zero rather than respawning into a crash loop.
+    library's configuration error, see :data:`CONFIG_ERRORS`) on bad
+    configuration: the node logs one clear error and exits 1 rather than
+    respawning into a crash loop. Any other exception is a bug: it propagates
+    and Python prints its traceback once (exit status 1 too).
     """
     rospy.init_node(name, anonymous=anonymous)
     try:
         node = build()
-    except ValueError as e:  # ConfigError and the libraries' configuration errors
+    except CONFIG_ERRORS as e:
         rospy.logfatal("%s: %s", rospy.get_name(), e)
         sys.exit(1)
     run = getattr(node, "run", None)

@@ -23,6 +23,8 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import yaml
 
+from usv_docking.errors import ConfigurationError
+
 __all__ = [
     "SimConfigError",
     "HullParams",
@@ -51,7 +53,7 @@ __all__ = [
 ]
 
 
-class SimConfigError(ValueError):
+class SimConfigError(ConfigurationError):
     """A simulator configuration that cannot be used: missing/unknown key, bad type or range."""
 
 

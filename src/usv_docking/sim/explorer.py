@@ -39,7 +39,7 @@ from usv_docking.dataset.store import SceneMeta, SceneWriter, next_scene_dir
 from usv_docking.geometry import Pose2D, relative_pose, wrap_angle
 from usv_docking.pbvs.dock_filter import DockEstimate, DockFilter
 from usv_docking.pbvs.supervisor import ABORTED, DOCKED, DockingSupervisor, sync_filter
-from usv_docking.sim.config import load_boat_config, load_world_config
+from usv_docking.sim.config import SimConfigError, load_boat_config, load_world_config
 from usv_docking.sim.simulation import Simulation
 from usv_docking.sim.world import Scene
 
@@ -71,7 +71,7 @@ class ExplorerConfig:
         self.yaw_gain, self.max_yaw_rate = float(yaw_gain), float(max_yaw_rate)
         self.reach_radius, self.waypoint_timeout = float(reach_radius), float(waypoint_timeout)
         if not 0.0 < self.min_distance < self.max_distance:
-            raise ValueError("explorer needs 0 < min_distance < max_distance")
+            raise SimConfigError("explorer needs 0 < min_distance < max_distance")
 
 
 class Explorer:
