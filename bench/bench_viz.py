@@ -60,7 +60,7 @@ def library():
     ests = [estimate_view(DockEstimate(1.0, Pose2D(3.0, 0.1, 0.0), Pose2D(5 + rng.normal(0, .1), 1.0, 0.1),
                                        (0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.002)),
                           FilterUpdate(k % 5 != 0, "accepted" if k % 5 else "chi2", "", 1.0)) for k in range(30)]
-    rules = {"back_outs": 0, "holds": 0, "reapproaches": 0, "searches": 1}
+    rules = {"back_outs": 0, "holds": 0, "pushes": 0, "reapproaches": 0, "searches": 1}
 
     def markers():
         scene = MarkerScene("camera_odom_frame", Time(10, 0), dock, HullGeometry(), belief=Pose2D(5, 1, 0.1),

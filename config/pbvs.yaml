@@ -106,13 +106,19 @@ supervisor:
   # TRACK -> HOLD (goal = own pose), and DOCKED holds still, while this many
   # consecutive estimates are rejected: the belief may be wrong, the blocks are close.
   final_pause_rejections: 3      # [-] 0: never
-  # A stall past the commit line (less than stall_progress along the axis in
-  # stall_time, not docked): BACK_OUT astern (goal backout_distance behind the
+  # A stall past the commit line (moving less than stall_progress along the axis
+  # in stall_time, not docked). With at most push_max_to_go left: PUSH (goal
+  # push_distance ahead: more thrust than the creep onto a goal that wind or
+  # current holds up), back to TRACK on progress or after push_time. Further
+  # out, wedged at the mouth: BACK_OUT astern (goal backout_distance behind the
   # boat) to the commit line, then APPROACH again; a back-out that has not got
   # there in backout_timeout approaches again from where it is. A stall never
   # moves the dock belief.
   stall_time: 3.0                # [s] 0: never
   stall_progress: 0.03           # [m]
+  push_max_to_go: 0.6            # [m]
+  push_distance: 0.5             # [m]
+  push_time: 3.0                 # [s]
   backout_distance: 0.15         # [m] < the controller's arrival_radius (0.2 m), so it creeps astern
   backout_timeout: 30.0          # [s]
   # DOCKED: footprint inside the area with docked_margin to spare and heading

@@ -15,9 +15,9 @@ uint8 PHASE_DOCKED=5    # inside the docking area; thrust neutral
 uint8 PHASE_ABORTED=6   # stopped; `reason` says why
 uint8 phase
 
-# The supervisor's state (docs/pbvs.md, "The state machine"): the phase's name, or within
-# FINAL one of TRACK (in along the axis), HOLD (estimates rejected: holding still) and
-# BACK_OUT (astern to the commit line).
+# The supervisor's state (docs/pbvs.md, "DockingSupervisor"): the phase's name, or within
+# FINAL one of TRACK (in along the axis), HOLD (estimates rejected: holding still), PUSH
+# (stalled near the goal: more thrust) and BACK_OUT (astern to the commit line).
 string state
 
 # Filtered dock pose W_T_D in the world frame (x, y [m], theta [rad]).
@@ -35,11 +35,12 @@ float64 heading_error
 uint32 accepted_estimates
 uint32 rejected_estimates
 
-# How often the supervisor, since start, backed out (TRACK -> BACK_OUT), held still
-# (TRACK -> HOLD), went back to APPROACH from FINAL, and (re)searched for the dock (the
+# How often the supervisor, since start, backed out (-> BACK_OUT), held still (-> HOLD),
+# pushed (-> PUSH), went back to APPROACH from FINAL, and (re)searched for the dock (the
 # first search included).
 uint32 back_outs
 uint32 holds
+uint32 pushes
 uint32 reapproaches
 uint32 searches
 

@@ -31,8 +31,8 @@ def test_reason_kind_blanks_the_numbers_only():
 def test_rule_counts_come_from_the_last_docking_state():
     from usv_docking.msg import DockingState
 
-    st = DockingState(back_outs=1, holds=2, reapproaches=1, searches=3)
-    assert rule_counts(st) == {"back_outs": 1, "holds": 2, "reapproaches": 1, "searches": 3}
+    st = DockingState(back_outs=1, holds=2, pushes=0, reapproaches=1, searches=3)
+    assert rule_counts(st) == {"back_outs": 1, "holds": 2, "pushes": 0, "reapproaches": 1, "searches": 3}
     assert rule_counts(None) == dict.fromkeys(RULE_COUNTS, 0)  # no state heard: nothing fired that we know of
 
 

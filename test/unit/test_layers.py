@@ -61,8 +61,6 @@ ALLOWED_LOCAL: Dict[str, str] = {
     "usv_docking.nodes.trial": "usv_docking.msg needs a ROS install; the trial helpers run on Python 3.8 without one",
     "usv_docking.sim.simulation": "sim.render needs cv2, only for a simulation that renders images",
     # The lead's area (pbvs/, loop/) and ndpe/ (its own issue): not moved here.
-    "usv_docking.loop.closed_loop": "loop/ (lead): sim.conditions/config/world/variation inside ClosedLoop",
-    "usv_docking.loop.starts": "loop/ (lead): sim.variation inside start_set",
     "usv_docking.ndpe.evaluate": "ndpe (own issue): train inside the CLI",
     "usv_docking.ndpe.fit_keypoints": "ndpe (own issue): keypoint_estimator inside the CLI",
     "usv_docking.ndpe.infer": "ndpe (own issue): quantize for int8 only; part of the ndpe cycle",

@@ -270,7 +270,7 @@ def test_a_long_hold_forgets_the_belief_and_searches_again_then_aborts():
     assert s.rule_counts["searches"] == 3  # the first search and the two re-searches
     # start() begins a fresh count.
     assert s.start(60.0) and s.update(60.1, boat, fs()).phase == APPROACH
-    assert s.rule_counts == {"back_outs": 0, "holds": 0, "reapproaches": 0, "searches": 1}
+    assert s.rule_counts == {"back_outs": 0, "holds": 0, "pushes": 0, "reapproaches": 0, "searches": 1}
     assert s.update(76.0, boat, fs(holding=True, hold_since=60.5)).phase == SEARCH
 
 
@@ -469,18 +469,38 @@ def stall(s, t0, boat, seconds, step=0.1):
 def test_a_stall_past_the_commit_line_backs_out_and_approaches_again_without_moving_the_belief():
     s = started()
     t = to_final(s)
-    boat = in_dock(-1.0, 0.3, 0.1)  # wedged at the mouth: no progress, not inside
+    boat = in_dock(-1.0, 0.3, 0.1)  # wedged at the mouth: no progress, 1 m to go
     outs = stall(s, t + 0.1, boat, 2.5)
     assert all(o.state == "TRACK" for o in outs)  # under stall_time (3 s)
     outs = stall(s, t + 2.7, boat, 1.0)
     backing = [o for o in outs if o.state == "BACK_OUT"]
-    assert backing and "stalled" in backing[0].reason
+    assert backing and "wedged" in backing[0].reason
     # Backing out: astern along the boat's heading; the belief the goals are built on is the filter's.
     assert all(o.dock == DOCK for o in outs)
     assert local(backing[0].goal) == pytest.approx(
         local(boat.compose(Pose2D(-s.config.backout_distance, 0.0, 0.0))), abs=1e-9)
     out = s.update(t + 10.0, in_dock(s.commit_x - 0.05, 0.3, 0.1), fs())
     assert out.phase == APPROACH and s.rule_counts["back_outs"] == 1
+
+
+def test_a_stall_near_the_goal_pushes_then_tracks_again():
+    s = started()
+    t = to_final(s)
+    boat = in_dock(-0.45, 0.1, 0.0)  # 0.45 m to go, held up (a creep against the current)
+    outs = stall(s, t + 0.1, boat, 3.5)
+    pushing = [o for o in outs if o.state == "PUSH"]
+    assert pushing and "pushing" in pushing[0].reason and s.rule_counts["pushes"] == 1
+    # Straight on along the axis from where it is, far enough ahead for real thrust.
+    assert local(pushing[0].goal) == pytest.approx((-0.45 + s.config.push_distance, 0.1, 0.0), abs=1e-9)
+    assert all(o.dock == DOCK for o in outs)  # the belief is never moved
+    t1 = s.transitions[-1].t
+    out = s.update(t1 + 0.5, in_dock(-0.40, 0.1, 0.0), fs())  # moving again
+    assert out.state == "TRACK"
+    outs = stall(s, t1 + 0.6, in_dock(-0.40, 0.1, 0.0), 3.5)  # held again: another push ...
+    assert outs[-1].state == "PUSH"
+    t2 = s.transitions[-1].t
+    out = s.update(t2 + s.config.push_time + 0.1, in_dock(-0.40, 0.1, 0.0), fs())
+    assert out.state == "TRACK" and "no progress" in out.reason  # ... that gives way after push_time
 
 
 def test_no_stall_before_the_commit_line_or_while_moving_in():

@@ -163,7 +163,7 @@ def test_ellipse_points_of_a_circle():
 
 def test_status_text_carries_phase_errors_and_counters():
     text = status_text("FINAL", 1.234, math.radians(-12.0), 120, 7,
-                       {"back_outs": 1, "holds": 2, "reapproaches": 0, "searches": 1}, "FINAL: x")
+                       {"back_outs": 1, "holds": 2, "pushes": 0, "reapproaches": 0, "searches": 1}, "FINAL: x")
     assert "FINAL" in text and "1.23 m" in text and "-12.0 deg" in text
     assert "120 accepted" in text and "7 rejected" in text and "holds 2" in text and "back-outs 1" in text
     assert "- m" in status_text("SEARCH", math.nan, math.nan, 0, 0, {})

@@ -39,7 +39,11 @@ from usv_docking.geometry import Pose2D, Transform3D, relative_pose
 from usv_docking.pbvs.core import PbvsCore, goal_in_base
 from usv_docking.pbvs.success import docking_success
 from usv_docking.pbvs.supervisor import ABORTED, DOCKED, PHASE_NAMES, RULES, load_pbvs_config
+from usv_docking.sim.conditions import with_current, with_wind
+from usv_docking.sim.config import load_boat_config, load_world_config
 from usv_docking.sim.simulation import Simulation
+from usv_docking.sim.variation import PlantVariation
+from usv_docking.sim.world import Scene
 
 __all__ = ["CONTACT_LIMIT", "ClosedLoop", "SimPlant", "load_stack_configs", "run_start"]
 
@@ -236,9 +240,6 @@ def build_simulation(start: Dict, boat=None, world=None) -> Simulation:
 
     ``boat``, ``world``: configs to start from (the shipped YAML files when None).
     """
-    from usv_docking.sim.conditions import with_current, with_wind
-    from usv_docking.sim.config import load_boat_config, load_world_config
-    from usv_docking.sim.world import Scene
 
     boat = boat if boat is not None else load_boat_config(None)
     world = world if world is not None else load_world_config(None)
@@ -247,7 +248,6 @@ def build_simulation(start: Dict, boat=None, world=None) -> Simulation:
     if start.get("current") is not None:
         world = with_current(world, float(start["current"][0]), float(start["current"][1]))
     if start.get("variation"):
-        from usv_docking.sim.variation import PlantVariation
 
         boat = PlantVariation(**start["variation"]).apply(boat)
     scene = Scene.random(int(start["seed"]), world)

@@ -30,6 +30,7 @@ from typing import Dict, List, NamedTuple, Optional
 import numpy as np
 
 from usv_docking.geometry import Pose2D
+from usv_docking.sim.variation import draw_variation
 
 __all__ = ["SETS", "StartSpec", "start_set"]
 
@@ -81,7 +82,6 @@ def start_set(name: str, n: Optional[int] = None) -> List[Dict]:
         if spec.current is not None:
             row["current"] = [float(extra.uniform(*spec.current)), float(extra.uniform(-math.pi, math.pi))]
         if spec.vary_plant:
-            from usv_docking.sim.variation import draw_variation
 
             row["variation"] = draw_variation(np.random.RandomState([spec.seed, k, 2])).as_dict()
         out.append(row)

@@ -11,7 +11,6 @@ import rospy
 import tf2_ros
 
 from usv_docking.errors import ConfigurationError
-from usv_docking.pbvs import PbvsConfigError
 
 #: The tf2 look-up failures a node expects (no transform yet, a broken tree, a
 #: stamp outside the buffer), caught by name: anything else is a bug.
@@ -23,8 +22,8 @@ class ConfigError(ConfigurationError):
 
 
 #: What :func:`run_node` reports as bad configuration: :class:`ConfigurationError`, which every
-#: library's configuration error derives from, and PbvsConfigError, until it derives from it too.
-CONFIG_ERRORS = (ConfigurationError, PbvsConfigError)
+#: library's configuration error derives from.
+CONFIG_ERRORS = (ConfigurationError,)
 
 
 def param(name: str, default=None, kind=None):

@@ -53,10 +53,17 @@ class SupervisorConfig:
         2.5, "m", "in FINAL and DOCKED, within this of D the dock belief is frozen (freeze_belief): the last "
         "metres run on VIO, which drifts centimetres over them, not on close-up estimates (0: never)", 0.0, 20.0)
     stall_time: float = config_param(
-        3.0, "s", "TRACK past the commit line making less than stall_progress along the axis for this long is "
-        "stalled: BACK_OUT (0: never)", 0.0, 60.0)
+        3.0, "s", "TRACK past the commit line moving less than stall_progress along the axis for this long is "
+        "stalled: PUSH near the goal, BACK_OUT further out (0: never)", 0.0, 60.0)
     stall_progress: float = config_param(0.03, "m", "progress along the dock axis below which the boat is stalled",
                                          0.0, 1.0, lo_open=True)
+    push_max_to_go: float = config_param(
+        0.6, "m", "stalled with at most this left to the final goal: PUSH (further out, wedged at the mouth: "
+        "BACK_OUT)", 0.0, 2.0)
+    push_distance: float = config_param(0.5, "m", "PUSH's goal this far ahead of the boat along the axis (more "
+                                        "thrust than the creep onto a goal)", 0.0, 2.0, lo_open=True)
+    push_time: float = config_param(3.0, "s", "a PUSH that makes no progress this long gives way to TRACK",
+                                    0.0, 60.0, lo_open=True)
     backout_distance: float = config_param(
         0.15, "m", "BACK_OUT's goal this far astern of the boat along its heading (inside the controller's arrival "
         "radius, so it creeps astern holding its yaw)", 0.0, 1.0, lo_open=True)

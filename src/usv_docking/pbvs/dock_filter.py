@@ -103,6 +103,7 @@ from typing import Any, Deque, Dict, List, Mapping, NamedTuple, Optional, Sequen
 
 import numpy as np
 
+from usv_docking.errors import ConfigurationError
 from usv_docking.geometry import GeometryError, Pose2D, wrap_angle
 
 __all__ = [
@@ -127,7 +128,7 @@ __all__ = [
 ]
 
 
-class PbvsConfigError(ValueError):
+class PbvsConfigError(ConfigurationError):
     """A PBVS parameter that is unknown, mistyped or out of range."""
 
 

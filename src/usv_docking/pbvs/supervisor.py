@@ -30,6 +30,9 @@ BACK_OUT are the three behaviours of FINAL); ``out.state`` names the state.
   into the blocks.
 * HOLD (phase FINAL): the boat's own pose (the controller holds still): the
   estimates disagree with the belief, which may be wrong, and the blocks are close.
+* PUSH (phase FINAL): D * (x + ``push_distance``, y, 0) from the boat's own
+  (x, y) in D: straight on along the axis, far enough ahead for real thrust
+  (a creep onto the final goal that wind or current holds up).
 * BACK_OUT (phase FINAL): astern along the boat's own heading (a goal
   ``backout_distance`` behind it, inside the arrival radius, so it creeps back
   holding its yaw), to the commit line.
@@ -54,9 +57,10 @@ can turn in place clear of the dock (checked at construction). TRACK keeps
 the hull within ``final_max_lateral`` of the axis and ``final_max_heading`` of
 its heading all the way in: misaligned before the commit line it goes back to
 APPROACH; past it, where it can no longer turn, it backs out first. A stall
-past the commit line (less than ``stall_progress`` along the axis in
-``stall_time``, not docked) backs out too: a stall says the hull is stuck, not
-where the dock is, so it never moves the belief.
+past the commit line (moving less than ``stall_progress`` along the axis in
+``stall_time``, not docked) pushes when ``push_max_to_go`` or less is left, and
+backs out further out (wedged at the mouth). A stall says the hull is held,
+not where the dock is, so it never moves the belief.
 
 The last ``final_freeze_distance`` run on a frozen belief (:attr:`freeze_belief`,
 the caller freezes the filter): close up the camera sees only part of the dock,
@@ -130,13 +134,13 @@ PHASE_NAMES: Dict[int, str] = {
 #: The states, and the DockingState phase each one reports.
 PHASE_OF: Dict[str, int] = {
     "IDLE": IDLE, "SEARCH": SEARCH, "APPROACH": APPROACH, "ALIGN": ALIGN,
-    "TRACK": FINAL, "HOLD": FINAL, "BACK_OUT": FINAL, "DOCKED": DOCKED, "ABORTED": ABORTED,
+    "TRACK": FINAL, "HOLD": FINAL, "PUSH": FINAL, "BACK_OUT": FINAL, "DOCKED": DOCKED, "ABORTED": ABORTED,
 }
 STATES: Tuple[str, ...] = tuple(PHASE_OF)
 
-_DOCKING = ("SEARCH", "APPROACH", "ALIGN", "TRACK", "HOLD", "BACK_OUT")
-_ON_BELIEF = ("APPROACH", "ALIGN", "TRACK", "HOLD", "BACK_OUT")
-_FINAL = ("TRACK", "HOLD", "BACK_OUT")
+_DOCKING = ("SEARCH", "APPROACH", "ALIGN", "TRACK", "HOLD", "PUSH", "BACK_OUT")
+_ON_BELIEF = ("APPROACH", "ALIGN", "TRACK", "HOLD", "PUSH", "BACK_OUT")
+_FINAL = ("TRACK", "HOLD", "PUSH", "BACK_OUT")
 
 
 class Row(NamedTuple):
@@ -163,14 +167,16 @@ TABLE: Tuple[Row, ...] = (
     Row(("ALIGN",), "APPROACH", "drifted", "beyond `realign_radius` of P"),
     Row(("ALIGN",), "TRACK", "aligned", "heading error <= `align_heading_tol`, within `align_lateral_tol` of the axis"),
     Row(("ALIGN",), "APPROACH", "aligned_off_axis", "heading error <= `align_heading_tol`, further off the axis"),
-    Row(("TRACK",), "HOLD", "rejecting", "`final_pause_rejections` estimates in a row rejected"),
-    Row(("TRACK",), "DOCKED", "docked", "footprint `docked_margin` inside the area and heading error <= "
+    Row(("TRACK", "PUSH"), "HOLD", "rejecting", "`final_pause_rejections` estimates in a row rejected"),
+    Row(("TRACK", "PUSH"), "DOCKED", "docked", "footprint `docked_margin` inside the area and heading error <= "
         "`docked_heading_tol`, for `docked_dwell`"),
     Row(("TRACK",), "APPROACH", "misaligned_outside", "more than `final_max_lateral` off the axis or "
         "`final_max_heading` off its heading for `final_misalign_time`, before the commit line"),
-    Row(("TRACK",), "BACK_OUT", "misaligned_inside", "the same, past the commit line"),
-    Row(("TRACK",), "BACK_OUT", "stalled", "past the commit line, under `stall_progress` along the axis in "
-        "`stall_time`"),
+    Row(("TRACK", "PUSH"), "BACK_OUT", "misaligned_inside", "the same, past the commit line"),
+    Row(("TRACK",), "PUSH", "stalled_near", "past the commit line, moving under `stall_progress` along the axis "
+        "in `stall_time`, at most `push_max_to_go` to go"),
+    Row(("TRACK",), "BACK_OUT", "stalled_far", "the same, further to go (wedged at the mouth)"),
+    Row(("PUSH",), "TRACK", "moving", "`stall_progress` along the axis made, or `push_time` in PUSH"),
     Row(("HOLD",), "TRACK", "agreeing", "fewer than `final_pause_rejections` in a row rejected (an estimate "
         "accepted, the belief re-initialised or frozen)"),
     Row(("BACK_OUT",), "APPROACH", "backed_out", "behind the commit line, or `backout_timeout` in BACK_OUT"),
@@ -186,9 +192,9 @@ ALLOWED_TRANSITIONS: FrozenSet[Tuple[int, int]] = frozenset(
 CLOCK_FORWARD_JUMP = 600.0
 
 #: What the supervisor counts per docking (:attr:`DockingSupervisor.rule_counts`, DockingState's
-#: fields of these names): ``back_outs`` TRACK -> BACK_OUT; ``holds`` TRACK -> HOLD; ``reapproaches``
-#: back to APPROACH from TRACK or BACK_OUT; ``searches`` (re)searches, the first included.
-RULES = ("back_outs", "holds", "reapproaches", "searches")
+#: fields of these names): ``back_outs`` -> BACK_OUT; ``holds`` -> HOLD; ``pushes`` -> PUSH;
+#: ``reapproaches`` back to APPROACH from FINAL; ``searches`` (re)searches, the first included.
+RULES = ("back_outs", "holds", "pushes", "reapproaches", "searches")
 
 
 def table_markdown() -> str:
@@ -271,7 +277,8 @@ class DockingSupervisor:
         self._t_start: Optional[float] = None
         self._t_state: Optional[float] = None
         self._since: Dict[str, float] = {}  # guard -> time its condition began to hold, in this state
-        self._stall_mark: Optional[Tuple[float, float]] = None  # (t, x in D) of the last progress in TRACK
+        self._window: Deque[Tuple[float, float]] = collections.deque()  # (t, x in D) in TRACK, for stalls
+        self._push_x: Optional[float] = None  # x in D where the boat was when PUSH began
         self._goal: Optional[Pose2D] = None
         self._cross_track_integral = 0.0  # [m]: ki * integral of the cross-track error in TRACK
         self._t_last: Optional[float] = None  # the previous update's time
@@ -531,19 +538,47 @@ class DockingSupervisor:
         why = self._misaligned(v, past_commit=True)
         return None if why is None else why + " past the commit line: backing out"
 
-    def _when_stalled(self, v: _View) -> Optional[str]:
+    def _stalled(self, v: _View) -> bool:
+        """Past the commit line, the boat's x in D has spanned under ``stall_progress`` over ``stall_time``."""
         b, c = v.b, self.config
         assert b is not None
         if c.stall_time <= 0 or b.x < self.commit_x:
-            self._stall_mark = None
+            self._window.clear()
+            return False
+        if not self._window or self._window[-1][0] != v.t:  # one sample per cycle (two guards look)
+            self._window.append((v.t, b.x))
+        while v.t - self._window[0][0] > c.stall_time:
+            self._window.popleft()
+        if v.t - self._window[0][0] < c.stall_time - 0.25:
+            return False  # not watched long enough yet
+        xs = [x for _, x in self._window]
+        return max(xs) - min(xs) < c.stall_progress
+
+    def _when_stalled_near(self, v: _View) -> Optional[str]:
+        assert v.b is not None
+        to_go = self.config.final_goal_inset - v.b.x
+        if to_go > self.config.push_max_to_go or not self._stalled(v):
             return None
-        if self._stall_mark is None or b.x - self._stall_mark[1] >= c.stall_progress:
-            self._stall_mark = (v.t, b.x)
+        return "no progress for %.1f s with %.2f m to go: pushing in" % (self.config.stall_time, to_go)
+
+    def _when_stalled_far(self, v: _View) -> Optional[str]:
+        assert v.b is not None
+        if not self._stalled(v):
             return None
-        if v.t - self._stall_mark[0] < c.stall_time:
-            return None
-        return "stalled: under %.2f m along the axis in %.1f s, %.2f m to go: backing out" % (
-            c.stall_progress, c.stall_time, c.final_goal_inset - b.x)
+        return "no progress for %.1f s with %.2f m to go: wedged at the mouth, backing out" % (
+            self.config.stall_time, self.config.final_goal_inset - v.b.x)
+
+    def _when_moving(self, v: _View) -> Optional[str]:
+        b, c = v.b, self.config
+        assert b is not None and self._t_state is not None
+        if self._push_x is None:
+            self._push_x = b.x
+        x0 = self._push_x
+        if b.x - x0 >= c.stall_progress:
+            return "moving in again (%.2f m): going in" % (b.x - x0)
+        if v.t - self._t_state >= c.push_time:
+            return "no progress in %.1f s of pushing: going in" % c.push_time
+        return None
 
     def _when_backed_out(self, v: _View) -> Optional[str]:
         b, c = v.b, self.config
@@ -571,6 +606,8 @@ class DockingSupervisor:
             return self._carrot(v)
         if s == "HOLD":
             return boat
+        if s == "PUSH":
+            return belief.compose(Pose2D(b.x + c.push_distance, b.y, 0.0))
         if s == "BACK_OUT":
             return boat.compose(Pose2D(-c.backout_distance, 0.0, 0.0))
         assert s == "DOCKED"
@@ -619,6 +656,8 @@ class DockingSupervisor:
                 " (committed)" if b.x >= self.commit_x else "")
         if s == "HOLD":
             return "HOLD: %d consecutive estimates rejected (%s)" % (v.fs.consecutive_rejections, v.fs.last_reason)
+        if s == "PUSH":
+            return "PUSH: %.2f m to go" % (self.config.final_goal_inset - b.x)
         if s == "BACK_OUT":
             return "BACK_OUT: %.2f m to the commit line" % (b.x - self.commit_x)
         return self.reason
@@ -637,15 +676,18 @@ class DockingSupervisor:
             counts["back_outs"] += 1
         elif state == "HOLD":
             counts["holds"] += 1
-        elif state == "APPROACH" and self.state in ("TRACK", "BACK_OUT"):
+        elif state == "PUSH":
+            counts["pushes"] += 1
+        elif state == "APPROACH" and self.state in _FINAL:
             counts["reapproaches"] += 1
-        if state == "TRACK" and self.state != "HOLD":
+        if state == "TRACK" and self.state not in ("HOLD", "PUSH"):
             self._cross_track_integral = 0.0
         self.state = state
         self.reason = reason
         self._t_state = t
         self._since.clear()
-        self._stall_mark = None
+        self._window.clear()
+        self._push_x = None
         if state == "ABORTED":
             self._goal = None
 
@@ -667,8 +709,7 @@ class DockingSupervisor:
         if self._t_state is not None:
             self._t_state += shift
         self._since = {k: v + shift for k, v in self._since.items()}
-        if self._stall_mark is not None:
-            self._stall_mark = (self._stall_mark[0] + shift, self._stall_mark[1])
+        self._window = collections.deque((tw + shift, x) for tw, x in self._window)
         self._t_clock_jump = t
         self.clock_jumps += 1
         self.last_clock_jump = ("the clock jumped %s %.3f s (from %r to %r) in %s: timers moved with it "
