@@ -92,9 +92,10 @@ supervisor:
   # the cross-track error (at most max), so a crosswind is crabbed against.
   final_cross_track_ki: 0.1      # [1/s] 0: pure pursuit
   final_cross_track_max: 0.4     # [m]
-  # TRACK leaves when the boat is this far off the axis or this far off the
-  # dock's heading for final_misalign_time: to APPROACH before the commit line,
-  # to BACK_OUT past it (all the way in).
+  # TRACK -> APPROACH when the boat is this far off the axis or this far off the
+  # dock's heading for final_misalign_time before the commit line. Past it (no
+  # room to turn), a drift is left to the line-of-sight guidance; a boat carried
+  # further off the axis than the dock's outer edge backs out (BACK_OUT).
   final_max_lateral: 0.55        # [m]
   final_max_heading: 0.7         # [rad] 40 deg
   final_misalign_time: 0.5       # [s]

@@ -18,6 +18,7 @@ sys.path.insert(0, os.path.join(ROOT, "src"))
 
 from usv_docking.geometry import Pose2D  # noqa: E402
 from usv_docking.nodes.trial import RULE_COUNTS, outcome_record, reason_kind, rule_counts, run_trial  # noqa: E402
+from usv_docking.pbvs.supervisor import ALLOWED_TRANSITIONS, PHASE_NAMES  # noqa: E402
 
 
 def test_reason_kind_blanks_the_numbers_only():
@@ -76,7 +77,11 @@ def test_trial_records_every_estimate_with_the_true_dock():
     assert r["trace"] and all(isinstance(t[-1], str) for t in r["trace"])
     # The events: every phase change with the reason it was made for and the true pose then.
     ev = r["events"]
-    assert ev[0][1] in ("IDLE", "SEARCH")  # (the trial's subscriber may join after the start)
+    # The trial's subscriber may join after the start (SEARCH lasts 0.2 s with the oracle), so the
+    # first event is wherever the docking was by then; from there every change is one the supervisor makes.
+    names = {v: k for k, v in PHASE_NAMES.items()}
+    seen = [p for i, p in enumerate(e[1] for e in ev) if i == 0 or p != ev[i - 1][1]]
+    assert all((names[a], names[b]) in ALLOWED_TRANSITIONS for a, b in zip(seen, seen[1:])), seen
     assert "DOCKED" in [e[1] for e in ev]
     assert [p for i, p in enumerate(e[1] for e in ev) if i == 0 or p != ev[i - 1][1]] == r["phases"]
     assert all(len(e) == 6 and e[0] > 0 for e in ev)

@@ -179,20 +179,22 @@ def test_final_falls_back_to_approach_when_misaligned_before_the_commit_line():
     assert s.update(t + 1.1, in_dock(P_X, 0.0, 0.0), fs()).phase == FINAL
 
 
-def test_final_misaligned_past_the_commit_line_backs_out_then_approaches_again():
-    # A cross-current carrying the hull sideways past the commit line (out through an arm where
-    # the walls are not solid): TRACK does not carry on regardless, it backs out astern first.
+def test_past_the_commit_line_a_drift_is_steered_out_but_a_boat_carried_beside_the_dock_backs_out():
     s = started()
     t = to_final(s)
-    out = s.update(t + 0.1, in_dock(-1.6, 0.6, 0.0), fs())
-    assert out.state == "TRACK" and "committed" in out.reason  # must last final_misalign_time
-    out = s.update(t + 0.7, in_dock(-1.6, 0.6, 0.0), fs())
-    assert out.phase == FINAL and out.state == "BACK_OUT" and "misaligned" in out.reason
+    for k in range(20):  # 0.6 m off the axis past the commit line: no room to turn, the guidance steers
+        out = s.update(t + 0.1 * (k + 1), in_dock(-1.6, 0.6, 0.0), fs())
+        assert out.state == "TRACK" and "committed" in out.reason
+    # A cross-current carrying the hull sideways out past an arm (walls that are not solid): it does not
+    # go on reporting FINAL and steering for the mouth; it backs out astern first.
+    t += 2.1
+    out = s.update(t, in_dock(-1.4, 1.3, 0.0), fs())
+    assert out.state == "TRACK"  # must last final_misalign_time
+    out = s.update(t + 0.6, in_dock(-1.4, 1.3, 0.0), fs())
+    assert out.phase == FINAL and out.state == "BACK_OUT" and "beside the dock" in out.reason
     # Astern along its own heading, inside the arrival radius.
-    assert local(out.goal) == pytest.approx((-1.6 - s.config.backout_distance, 0.6, 0.0), abs=1e-9)
-    out = s.update(t + 0.8, in_dock(-1.8, 0.6, 0.0), fs())
-    assert out.state == "BACK_OUT"
-    out = s.update(t + 5.0, in_dock(s.commit_x - 0.01, 0.6, 0.0), fs())
+    assert local(out.goal) == pytest.approx((-1.4 - s.config.backout_distance, 1.3, 0.0), abs=1e-9)
+    out = s.update(t + 5.0, in_dock(s.commit_x - 0.01, 1.3, 0.0), fs())
     assert out.phase == APPROACH and local(out.goal) == pytest.approx((P_X, 0.0, 0.0), abs=1e-9)
     assert s.rule_counts["back_outs"] == 1 and s.rule_counts["reapproaches"] == 1
 

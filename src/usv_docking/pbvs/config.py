@@ -41,11 +41,11 @@ class SupervisorConfig:
                                                "error (0: pure pursuit)", 0.0, 5.0)
     final_cross_track_max: float = config_param(0.4, "m", "FINAL carrot moved at most this far across the axis",
                                                 0.0, 2.0)
-    final_max_lateral: float = config_param(0.55, "m", "TRACK leaves beyond this off the axis (to APPROACH before "
-                                            "the commit line, to BACK_OUT past it)", 0.0, 5.0, lo_open=True)
-    final_max_heading: float = config_param(0.7, "rad", "TRACK leaves beyond this heading error (40 deg)", 0.0,
+    final_max_lateral: float = config_param(0.55, "m", "TRACK -> APPROACH beyond this off the axis, before the "
+                                            "commit line", 0.0, 5.0, lo_open=True)
+    final_max_heading: float = config_param(0.7, "rad", "TRACK -> APPROACH beyond this heading error, before the commit line (40 deg)", 0.0,
                                             math.pi, lo_open=True)
-    final_misalign_time: float = config_param(0.5, "s", "misalignment must last this long to leave TRACK", 0.0, 60.0)
+    final_misalign_time: float = config_param(0.5, "s", "misalignment (or a boat beside the dock past the commit line) must last this long", 0.0, 60.0)
     turn_clearance: float = config_param(0.1, "m", "room kept between the turning hull and the dock's mouth", 0.0, 5.0)
     final_pause_rejections: int = config_param(3, "-", "TRACK -> HOLD, and DOCKED holds still (goal = own pose), "
                                                "after this many consecutive rejected estimates (0: never)", 0, 1000)

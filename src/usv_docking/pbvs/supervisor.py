@@ -55,8 +55,10 @@ move sideways. The big turns happen at P, outside the *commit line*
 ``turning_radius(hull) + turn_clearance`` in front of the mouth, where the hull
 can turn in place clear of the dock (checked at construction). TRACK keeps
 the hull within ``final_max_lateral`` of the axis and ``final_max_heading`` of
-its heading all the way in: misaligned before the commit line it goes back to
-APPROACH; past it, where it can no longer turn, it backs out first. A stall
+its heading before the commit line, else it goes back to APPROACH; past it,
+where it can no longer turn, a drift off the axis is left to the line-of-sight
+guidance, and only a boat carried out beside the dock (further off the axis
+than its outer edge) backs out. A stall
 past the commit line (moving less than ``stall_progress`` along the axis in
 ``stall_time``, not docked) pushes when ``push_max_to_go`` or less is left, and
 backs out further out (wedged at the mouth). A stall says the hull is held,
@@ -172,7 +174,8 @@ TABLE: Tuple[Row, ...] = (
         "`docked_heading_tol`, for `docked_dwell`"),
     Row(("TRACK",), "APPROACH", "misaligned_outside", "more than `final_max_lateral` off the axis or "
         "`final_max_heading` off its heading for `final_misalign_time`, before the commit line"),
-    Row(("TRACK", "PUSH"), "BACK_OUT", "misaligned_inside", "the same, past the commit line"),
+    Row(("TRACK", "PUSH"), "BACK_OUT", "beside_the_dock", "past the commit line, the boat further off the axis "
+        "than the dock's outer edge (carried out beside it) for `final_misalign_time`"),
     Row(("TRACK",), "PUSH", "stalled_near", "past the commit line, moving under `stall_progress` along the axis "
         "in `stall_time`, at most `push_max_to_go` to go"),
     Row(("TRACK",), "BACK_OUT", "stalled_far", "the same, further to go (wedged at the mouth)"),
@@ -522,21 +525,24 @@ class DockingSupervisor:
                 margin, math.degrees(-b.yaw))
         return None
 
-    def _misaligned(self, v: _View, past_commit: bool) -> Optional[str]:
+    def _when_misaligned_outside(self, v: _View) -> Optional[str]:
         b, c = v.b, self.config
         assert b is not None
-        off = abs(b.y) > c.final_max_lateral or abs(b.yaw) > c.final_max_heading
-        if (b.x >= self.commit_x) != past_commit or not self._lasted("misaligned", off, v.t, c.final_misalign_time):
+        off = b.x < self.commit_x and (abs(b.y) > c.final_max_lateral or abs(b.yaw) > c.final_max_heading)
+        if not self._lasted("misaligned", off, v.t, c.final_misalign_time):
             return None
-        return "misaligned (%.2f m off the axis, heading error %.0f deg)" % (b.y, math.degrees(-b.yaw))
+        return ("misaligned (%.2f m off the axis, heading error %.0f deg) before the commit line: approaching the "
+                "pre-dock point again" % (b.y, math.degrees(-b.yaw)))
 
-    def _when_misaligned_outside(self, v: _View) -> Optional[str]:
-        why = self._misaligned(v, past_commit=False)
-        return None if why is None else why + " before the commit line: approaching the pre-dock point again"
-
-    def _when_misaligned_inside(self, v: _View) -> Optional[str]:
-        why = self._misaligned(v, past_commit=True)
-        return None if why is None else why + " past the commit line: backing out"
+    def _when_beside_the_dock(self, v: _View) -> Optional[str]:
+        b, c = v.b, self.config
+        assert b is not None
+        half = 0.5 * self.geometry.dock.footprint_width
+        out = b.x >= self.commit_x and abs(b.y) > half
+        if not self._lasted("beside", out, v.t, c.final_misalign_time):
+            return None
+        return "carried %.2f m off the axis past the commit line, beside the dock (beyond %.2f m): backing out" % (
+            b.y, half)
 
     def _stalled(self, v: _View) -> bool:
         """Past the commit line, the boat's x in D has spanned under ``stall_progress`` over ``stall_time``."""
