@@ -24,7 +24,7 @@ from usv_docking.geometry import Pose2D
 from usv_docking.loop.closed_loop import ClosedLoop, SimPlant, build_simulation, load_stack_configs
 from usv_docking.loop.estimates import EstimateModel, dock_in_view
 from usv_docking.pbvs.dock_filter import DockEstimate
-from usv_docking.pbvs.supervisor import ABORTED, ALIGN, ALLOWED_TRANSITIONS, APPROACH, DOCKED, FINAL, SEARCH
+from usv_docking.pbvs.supervisor import ABORTED, ALIGN, ALLOWED_TRANSITIONS, APPROACH, DOCKED, FINAL, SEARCH, TABLE
 from usv_docking.sim.config import load_boat_config
 
 T_MAX = 120.0  # [s] the trials' limit
@@ -110,7 +110,7 @@ def run_trial(seed: int, distance: float, bearing: float, heading: float, ref: s
     loop = ClosedLoop(SimPlant(sim), NoisyNdpe(p_outlier=p_outlier, p_garbage=p_garbage), pbvs, ctrl, seed=seed,
                       timeout=T_MAX, settle=settle, on_cycle=on_cycle)
     result = loop.run()
-    transitions = [(tr.from_phase, tr.to_phase) for tr in loop.core.supervisor.transitions]
+    transitions = list(loop.core.supervisor.transitions)
     return result, transitions, beliefs
 
 
@@ -119,7 +119,12 @@ def assert_docked_in_order(r, transitions) -> None:
     assert r["phases"][0] == "SEARCH" and "APPROACH" in r["phases"], info
     assert r["phases"][-1] == "DOCKED", info
     assert "ABORTED" not in r["phases"], info
-    for a, b in transitions:
+    rows = {(src, r.target) for r in TABLE for src in r.sources}
+    for tr in transitions:
+        a, b = tr.from_phase, tr.to_phase
+        if a == b:  # between FINAL's behaviours (TRACK, HOLD, PUSH, BACK_OUT): a row of the table
+            assert (tr.from_state, tr.to_state) in rows, info
+            continue
         assert (a, b) in ALLOWED_TRANSITIONS, info
         # Forward one phase at a time, or a documented fall-back to APPROACH (or SEARCH).
         assert b == a + 1 or b in (APPROACH, SEARCH) and a in (APPROACH, ALIGN, FINAL), info
@@ -222,5 +227,6 @@ def test_phases_are_visited_in_the_documented_order():
     r, transitions, _ = run_trial(11, 6.0, 0.0, 30.0, p_outlier=0.0, p_garbage=0.0, settle=0.0)
     firsts = [p for p in ("SEARCH", "APPROACH", "ALIGN", "FINAL", "DOCKED") if p in r["phases"]]
     assert firsts == ["SEARCH", "APPROACH", "ALIGN", "FINAL", "DOCKED"], r["phases"]
-    assert (FINAL, DOCKED) in transitions and (SEARCH, APPROACH) in transitions
-    assert all(b != ABORTED for _a, b in transitions)
+    phases = [(tr.from_phase, tr.to_phase) for tr in transitions]
+    assert (FINAL, DOCKED) in phases and (SEARCH, APPROACH) in phases
+    assert all(b != ABORTED for _a, b in phases)
