@@ -45,6 +45,15 @@ __all__ = [
 ]
 
 
+
+def _read_bytes(path: str) -> bytes:
+    """The whole file; an OSError becomes one DatasetError naming the path."""
+    try:
+        with open(path, "rb") as f:
+            return f.read()
+    except OSError as e:
+        raise DatasetError("%s: cannot read: %s" % (path, e)) from e
+
 def read_meta(scene_dir: str) -> SceneMeta:
     """Read and validate ``scene_dir/meta.yaml``; raises :class:`DatasetError` naming the file (and line).
 
@@ -52,11 +61,7 @@ def read_meta(scene_dir: str) -> SceneMeta:
     collections nested deeper than :data:`MAX_META_DEPTH` before PyYAML parses it.
     """
     path = os.path.join(scene_dir, META_FILE)
-    try:
-        with open(path, "rb") as f:
-            raw = f.read()
-    except OSError as e:
-        raise DatasetError("%s: cannot read: %s" % (path, e)) from e
+    raw = _read_bytes(path)
     if len(raw) > MAX_META_BYTES:
         raise DatasetError("%s: %d bytes, more than the %d a meta.yaml may have" % (path, len(raw), MAX_META_BYTES))
     try:
@@ -155,11 +160,7 @@ class Scene:
 def _read_table(scene_dir: str) -> Tuple[Optional[Header], List[Tuple[int, str]], List[DatasetIssue]]:
     """Split labels.csv into (header, [(line, text)], issues for undecodable/truncated lines)."""
     path = os.path.join(scene_dir, LABELS_FILE)
-    try:
-        with open(path, "rb") as f:
-            data = f.read()
-    except OSError as e:
-        raise DatasetError("%s: cannot read: %s" % (path, e)) from e
+    data = _read_bytes(path)
     if not data:
         return None, [], []
     chunks = data.split(b"\n")

@@ -104,18 +104,7 @@ COLUMNS = (
     "yaw_rate",
 )
 _INT_COLUMNS = ("index", "stamp_ns", "odom_stamp_ns")
-_FLOAT_COLUMNS = (
-    "label_x",
-    "label_y",
-    "label_yaw",
-    "odom_x",
-    "odom_y",
-    "odom_yaw",
-    "speed",
-    "distance",
-    "skew",
-    "yaw_rate",
-)
+_FLOAT_COLUMNS = tuple(c for c in COLUMNS if c not in _INT_COLUMNS and c != "image")
 _ANGLE_COLUMNS = ("label_yaw", "odom_yaw")
 _NONNEGATIVE_COLUMNS = ("speed", "distance")
 
