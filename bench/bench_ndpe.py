@@ -18,10 +18,20 @@ Writes ``bench/results/ndpe.json`` (``make bench-ndpe``)::
   conditions; its fingerprint names it). A keypoint estimator reads each
   frame's own lens, as the node reads camera_info; a direct regressor gets the
   frame upsampled back to 848 x 800 (the set stores 424 x 400).
+* **Tracked look** (``tracked``, keypoint estimators): the node looks at a frame
+  that follows an answer around that answer's detections
+  (:meth:`~usv_docking.ndpe.keypoint_estimator.KeypointEstimator.tracked`).
+  Held-out frames have no predecessor, so each frame's own full-look answer,
+  shifted by a random 8 px, stands in for it
+  (:func:`~usv_docking.ndpe.keypoint_estimator.run_tracked_on_frames`): the
+  same figures for the tracked look's answers, how many full-look answers it
+  followed and lost, and its offline time per frame.
 * **Speed** (``hz``, latencies, ``cpu_cores``, ``peak_rss_mb``): the real
   ndpe_node in ``sim.launch`` on the ``render`` feed (every frame rendered on
   the same two cores, 30 Hz), ``--runs`` runs, medians, with
-  ``bench/bench_ndpe_node.py``'s measurement. ``--no-speed`` skips it.
+  ``bench/bench_ndpe_node.py``'s measurement. ``replay_feed``: the same on
+  30 rendered frames looped at 30 Hz (the cores are the node's, as on the
+  boat, where no renderer runs). ``--no-speed`` skips both.
 
 Estimators: ``--models NAME=PATH ...``; the default is the shipped model and
 the direct-regression baseline (``models/ndpe.pt``, ``models/ndpe_regression.pt``).
@@ -57,14 +67,17 @@ DEFAULT_MODELS = ["keypoints=models/ndpe.pt", "regression=models/ndpe_regression
 def run_estimator(path: str, frames: Dict[str, np.ndarray], limit: int = 0) -> Dict[str, Any]:
     """Every held-out frame through the estimator in ``path``: estimates (or None) and timing."""
     from usv_docking.ndpe.estimators import load_estimator
-    from usv_docking.ndpe.keypoint_estimator import KeypointEstimator, run_on_frames
+    from usv_docking.ndpe.keypoint_estimator import KeypointEstimator, run_on_frames, run_tracked_on_frames
 
     est = load_estimator(path, num_threads=2)
     n = len(frames["image"]) if not limit else min(limit, len(frames["image"]))
     t0 = time.perf_counter()
+    tracked = None
     if isinstance(est, KeypointEstimator):
         outs = run_on_frames(est, frames, n, progress=True)
         method = "keypoints+fisheye_pnp"
+        per = (time.perf_counter() - t0) / max(1, n)
+        tracked = run_tracked_on_frames(est, frames, n, progress=True)
     else:
         from tqdm import tqdm
 
@@ -73,8 +86,9 @@ def run_estimator(path: str, frames: Dict[str, np.ndarray], limit: int = 0) -> D
             img = cv2.resize(frames["image"][i], (848, 800), interpolation=cv2.INTER_LINEAR)
             outs.append(est.predict(img, encoding="mono8"))
         method = "direct_regression(%s)" % est.arch
-    per = (time.perf_counter() - t0) / max(1, n)
-    return {"estimates": outs, "method": method, "model_id": est.model_id, "offline_s_per_frame": per}
+        per = (time.perf_counter() - t0) / max(1, n)
+    return {"estimates": outs, "method": method, "model_id": est.model_id, "offline_s_per_frame": per,
+            "tracked": tracked}
 
 
 def error_vs_distance(estimates: List[Any], truth: np.ndarray, visible: np.ndarray) -> Dict[str, Any]:
@@ -131,15 +145,15 @@ def plot_error_vs_distance(curves: Dict[str, Dict[str, Any]], path: str) -> None
     plt.close(fig)
 
 
-def node_speed(path: str, runs: int, seconds: float) -> Dict[str, Any]:
-    """ndpe_node on the rendered 30 Hz feed (bench_ndpe_node's measurement), medians over runs."""
+def node_speed(path: str, runs: int, seconds: float, feed: str = "render") -> Dict[str, Any]:
+    """ndpe_node on the ``feed`` (bench_ndpe_node's measurement: ``render`` or ``replay``), medians over runs."""
     import bench_ndpe_node as bn
 
     args = argparse.Namespace(seconds=seconds, warmup=5.0, start_timeout=180.0)
     res = []
     for k in range(runs):
         try:
-            res.append(bn.one_run(path, args, seed=1 + k, feed="render"))
+            res.append(bn.one_run(path, args, seed=1 + k, feed=feed))
         except RuntimeError as e:
             print("bench_ndpe: speed run failed: %s" % e, file=sys.stderr)
     if not res:
@@ -194,8 +208,18 @@ def main() -> int:
         entry: Dict[str, Any] = {"method": r["method"], "model": os.path.relpath(path, _ROOT),
                                  "model_id": r["model_id"], "offline_ms_per_frame": 1e3 * r["offline_s_per_frame"]}
         entry.update(s)
+        if r.get("tracked") is not None:
+            t = r["tracked"]
+            ts = score(t["estimates"], frames["pose"][:n], visible)
+            entry["tracked"] = {"bands": ts["bands"], "coverage_1sigma": ts["coverage_1sigma"],
+                                "coverage_2sigma": ts["coverage_2sigma"], "confident_wrong": ts["confident_wrong"],
+                                "followed": t["followed"], "lost": t["lost"], "looks": t["looks"],
+                                "shift_px": t["shift_px"], "ms_per_frame": t["ms_per_frame"]}
         if not a.no_speed:
             entry.update(node_speed(path, a.runs, a.seconds))
+            rp = node_speed(path, a.runs, a.seconds, feed="replay")
+            entry["replay_feed"] = {k: rp[k] for k in ("hz", "latency_ms_p50", "latency_ms_p99", "cpu_cores",
+                                                        "image_hz", "dropped_fraction", "speed_runs") if k in rp}
         ed = error_vs_distance(r["estimates"], frames["pose"][:n], visible)
         curves[name] = ed
         entry["error_vs_distance"] = {k: v for k, v in ed.items() if not isinstance(v, np.ndarray)}

@@ -374,7 +374,7 @@ def one_run(model: str, args: argparse.Namespace, seed: int, feed: str = "replay
     cmd = ["roslaunch", "-p", str(port), "usv_docking", "sim.launch", "dock:=true", "estimator:=ndpe",
            "model:=" + model, "camera:=true", "controller:=false", "seed:=%d" % seed,
            "realtime_factor:=1.0", "port:=%s" % os.path.join(home, "bench_ndpe_%d" % port, "tty"),
-           "camera_replay:=%d" % replay, "camera_rate:=%g" % rate]
+           "camera_replay:=%d" % replay, "camera_rate:=%g" % rate] + list(getattr(args, "launch_args", None) or [])
     log_path = os.path.join(home, "bench_ndpe_%d.log" % port)
     with open(log_path, "w") as log:
         launch = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)

@@ -13,7 +13,7 @@
 
 # Augmented copies per family and source image.
 copies: 1
-# zlib level of the written PNGs (0-9; lossless at every level, 6 is smaller and slower than the logger's 1).
+# zlib level of the written PNGs (0-9; lossless at every level; 2-9 use libpng's adaptive filters, slower than the logger's 1).
 png_level: 6
 
 families:

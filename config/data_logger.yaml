@@ -11,7 +11,7 @@ resume: false                # [-] true: reopen the newest scene of output_dir (
 autostart: true              # [-] record from start-up; false: wait for the ~start service
 flush_interval: 1.0          # [s] labels.csv and images/ are fsync'd at least this often (a power cut loses at most this)
 fsync_images: true           # [-] fsync every image before it is renamed into place
-png_level: 1                 # [-] zlib level 0..9 of the lossless PNGs (1: ~10 ms per 848x800 image, within 3 % of 6's size)
+png_level: 1                 # [-] zlib level 0..9 of the lossless PNGs (1: OpenCV's speed setting, zlib 1 + RLE, the fastest; dataset/png.py)
 
 # --- pairing (message_filters ApproximateTimeSynchronizer) --------------------------
 slop: 0.005                  # [s] largest |image stamp - odometry stamp| of a pair (0 .. 1): one odometry

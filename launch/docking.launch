@@ -29,6 +29,7 @@
   <arg name="port" default="$(eval '/tmp/usv_docking_sim/stm32' if arg('source') == 'sim' else '/dev/ttyUSB0')"/>
   <arg name="model" default="$(find usv_docking)/models/ndpe.pt"/>
   <arg name="estimator" default="ndpe"/>  <!-- ndpe | oracle (source:=sim only) -->
+  <arg name="ndpe_threads" default="1"/>  <!-- ndpe_node's torch threads (0: torch's default) -->
   <arg name="autostart" default="false"/>
   <arg name="rviz" default="false"/>
   <arg name="record" default="false"/>
@@ -69,6 +70,7 @@
           required="true">
       <rosparam command="load" file="$(find usv_docking)/config/frames.yaml"/>
       <param name="model" value="$(arg model)"/>
+      <param name="threads" value="$(arg ndpe_threads)"/>
       <remap from="image" to="/camera/fisheye1/image_raw"/>
       <remap from="camera_info" to="/camera/fisheye1/camera_info"/>
     </node>

@@ -47,6 +47,10 @@
        noise) or open_loop (the dock remembered in drifting VIO); the last two: simulator only. -->
   <arg name="estimator" default="oracle"/>
   <arg name="model" default="$(find usv_docking)/models/ndpe.pt"/>
+  <!-- ndpe_node's torch threads (0: torch's default; 1 measured best beside the simulator, docs/ndpe.md)
+       and its tracked look (true: look around the last answer). -->
+  <arg name="ndpe_threads" default="1"/>
+  <arg name="ndpe_track" default="true"/>
   <!-- open_loop estimator: metres travelled since the dock was marked (sets the VIO drift it carries). -->
   <arg name="excursion" default="60.0"/>
 
@@ -99,6 +103,8 @@
       <node if="$(eval estimator == 'ndpe')" pkg="usv_docking" type="ndpe_node" name="estimator" output="screen">
         <rosparam command="load" file="$(find usv_docking)/config/frames.yaml"/>
         <param name="model" value="$(arg model)"/>
+        <param name="threads" value="$(arg ndpe_threads)"/>
+        <param name="track" value="$(arg ndpe_track)"/>
         <param name="world_frame" value="$(arg frame_prefix)camera_odom_frame"/>
         <param name="base_frame" value="$(arg frame_prefix)base_link"/>
         <remap from="image" to="camera/fisheye1/image_raw"/>

@@ -22,6 +22,14 @@ What runs on the boat (no rospy, nothing from the simulator)::
    is further than ``pnp.max_range_m``: a frame without the dock gives nothing
    rather than a guess.
 
+Steps 1-2 are the *full look* (with a second, full-resolution look at a far dock,
+:meth:`KeypointEstimator.zoomed`). A frame that follows an answer takes the *tracked
+look* instead (:meth:`KeypointEstimator.tracked`): the network on a crop around the
+previous answer's detections, at the scale the full look would see the dock at, a
+quarter to a third of the pixels. The pose still comes from this frame alone; no
+answer, a bad frame, :meth:`~KeypointEstimator.reset_track` or another camera end
+the track, and the next frame takes the full look.
+
 Checkpoint (``format: usv_docking.ndpe_keypoints/1``), plain types and tensors
 (``torch.load(weights_only=True)``)::
 
@@ -80,6 +88,15 @@ _PNP_OPTIONAL = ("min_inlier_fraction", "max_range_m", "range_sigma_10m", "range
 #: full-resolution crop of ZOOM_CROP (rows, columns) around them (:meth:`KeypointEstimator.zoomed`).
 ZOOM_MAX_SPAN = 130.0
 ZOOM_CROP = (288, 320)
+#: The tracked look (:meth:`KeypointEstimator.predict` right after an answer): the previous answer's
+#: detections, grown by TRACK_MARGIN of their span and TRACK_PAD px on each side, give the region
+#: the network looks at, at full resolution in TRACK_ZOOM_CROP when the dock spans at most
+#: ZOOM_MAX_SPAN px, else at the input scale in TRACK_CROP (rows, columns of the network's input);
+#: a dock too large for either takes the full frame. No answer ends the track.
+TRACK_MARGIN = 0.4
+TRACK_PAD = 24.0
+TRACK_ZOOM_CROP = (224, 256)
+TRACK_CROP = (224, 256)
 #: How far camera_info may stray from the calibration the model was trained around.
 _CAMERA_TOLERANCE = {"f": 0.15, "c": 40.0}
 
@@ -234,9 +251,15 @@ class KeypointEstimator:
         #: The last :meth:`predict`'s detections, (pixels (K, 2) in the full frame, scores (K,)), also when
         #: it gave no estimate; None before the first frame. Read-only, for the overlay (ndpe_node).
         self.last_detections = None
+        #: Look around the previous answer's detections when there is one (:meth:`predict`).
+        self.track = True
+        self._roi = None  # (lo, hi) full-frame pixels of the last answer's detections, or None
         self.jit = bool(jit)
         self._fwd = self._trace((self._h, self._w))
-        self._fwd_zoom = self._trace(ZOOM_CROP)  # traced now: the first far dock must not wait for it
+        # Traced now: the first far dock, or the first tracked frame, must not wait for a trace.
+        self._fwd_zoom = self._trace(ZOOM_CROP)
+        self._fwd_track_zoom = self._trace(TRACK_ZOOM_CROP)
+        self._fwd_track = self._trace(TRACK_CROP)
 
     def _trace(self, hw):
         """The network traced and frozen for input size ``hw`` (the eager one if that fails or jit is off)."""
@@ -276,6 +299,11 @@ class KeypointEstimator:
         img[::7, ::5] = 200  # not flat, so the frame check passes
         for _ in range(max(0, int(n))):
             self.predict(img)
+        self.reset_track()
+
+    def reset_track(self) -> None:
+        """Forget the previous answer: the next :meth:`predict` looks at the whole frame."""
+        self._roi = None
 
     def set_camera(self, camera: FisheyeCamera) -> None:
         """Use this camera's calibration from now on (NdpeError if it is not the lens the model was trained for)."""
@@ -289,6 +317,7 @@ class KeypointEstimator:
                             "was trained around (fx %.1f fy %.1f cx %.1f cy %.1f): retrain for this lens"
                             % (camera.fx, camera.fy, camera.cx, camera.cy, t.fx, t.fy, t.cx, t.cy))
         self.camera = camera
+        self.reset_track()
 
     def set_camera_info(self, msg: Any) -> None:
         """:meth:`set_camera` from a sensor_msgs/CameraInfo (the lens's FOV is the trained one's)."""
@@ -299,6 +328,11 @@ class KeypointEstimator:
         self.set_camera(cam)
 
     def _prepare(self, image: np.ndarray, encoding: Optional[str]) -> np.ndarray:
+        """The checked frame resized to the network's input (PreprocessError for a bad frame)."""
+        a = self._check(image, encoding)
+        return cv2.resize(a, (self._w, self._h), interpolation=cv2.INTER_AREA)
+
+    def _check(self, image: np.ndarray, encoding: Optional[str]) -> np.ndarray:
         a = np.asarray(image)
         if encoding not in (None, "mono8", "8UC1"):
             raise PreprocessError("unsupported image encoding %r (the estimator wants mono8)" % encoding)
@@ -311,7 +345,7 @@ class KeypointEstimator:
         m, s = float(sub.mean()), float(sub.std())
         if m < 4.0 or m > 250.0 or s < 1.5:
             raise PreprocessError("black, saturated or flat frame (mean %.0f, std %.1f): no estimate" % (m, s))
-        return cv2.resize(a, (self._w, self._h), interpolation=cv2.INTER_AREA)
+        return a
 
     def _net(self, img: np.ndarray, fwd) -> tuple:
         """The network on one uint8 image: keypoint pixels (K, 2) in that image and scores (K,)."""
@@ -351,26 +385,80 @@ class KeypointEstimator:
             return px, score
         return pz + [x0, y0], sz
 
+    def tracked(self, image: np.ndarray, roi) -> Optional[tuple]:
+        """The network on the region of ``roi`` = (lo, hi) full-frame pixels: (px, score, look), or None.
+
+        None when the region (grown by TRACK_MARGIN and TRACK_PAD) does not fit TRACK_CROP at the
+        input scale: the dock is large in the frame and the full look is as cheap. A dock that
+        spans at most ZOOM_MAX_SPAN px is looked at in full resolution (TRACK_ZOOM_CROP), as
+        :meth:`zoomed` does; the network sees each at the scale it does in the full look.
+        """
+        lo, hi = np.asarray(roi[0], float), np.asarray(roi[1], float)
+        span = hi - lo
+        need = span * (1.0 + 2.0 * TRACK_MARGIN) + 2.0 * TRACK_PAD
+        (zh, zw), (th, tw) = TRACK_ZOOM_CROP, TRACK_CROP
+        if span.max() <= ZOOM_MAX_SPAN and need[0] <= zw and need[1] <= zh:
+            sc, (ch, cw), fwd, look = 1.0, TRACK_ZOOM_CROP, self._fwd_track_zoom, "tracked_zoom"
+        elif need[0] * self.scale <= tw and need[1] * self.scale <= th:
+            sc, (ch, cw), fwd, look = self.scale, TRACK_CROP, self._fwd_track, "tracked"
+        else:
+            return None
+        fw, fh = int(round(cw / sc)), int(round(ch / sc))
+        H, W = image.shape
+        c = (lo + hi) / 2.0
+        x0 = int(np.clip(round(c[0] - fw / 2.0), 0, W - fw))
+        y0 = int(np.clip(round(c[1] - fh / 2.0), 0, H - fh))
+        crop = image[y0:y0 + fh, x0:x0 + fw]
+        if sc != 1.0:
+            crop = cv2.resize(crop, (cw, ch), interpolation=cv2.INTER_AREA)
+        px, score = self._net(crop, fwd)
+        return (px + 0.5) / sc - 0.5 + [x0, y0], score, look
+
+    def look(self, image: np.ndarray, small: Optional[np.ndarray] = None, roi=None) -> tuple:
+        """Keypoints (K, 2) full-frame, scores (K,) and which look gave them, for a checked frame.
+
+        With ``roi`` (the previous answer's detections) the tracked look; otherwise, or when the
+        dock is too large for it, the full look: the resized frame, then :meth:`zoomed`.
+        """
+        if roi is not None:
+            t = self.tracked(image, roi)
+            if t is not None:
+                return t
+        if small is None:
+            small = cv2.resize(image, (self._w, self._h), interpolation=cv2.INTER_AREA)
+        px, score = self.keypoints(small)
+        if not self.zoom:
+            return px, score, "full"
+        pz, sz = self.zoomed(image, px, score)
+        return pz, sz, ("full" if pz is px else "full+zoom")
+
     def predict(self, image: np.ndarray, encoding: Optional[str] = None) -> Optional[Estimate]:
         """The dock in base_link from one frame, or None when the dock is not seen well enough.
+
+        After an answer (``track`` on) the next frame is looked at around that answer's
+        detections (:meth:`tracked`); the pose still comes from this frame alone.
 
         :raises PreprocessError: wrong encoding, dtype or size; a black, saturated or flat frame.
         """
         t0 = time.perf_counter()
-        small = self._prepare(image, encoding)
+        try:
+            self._check(image, encoding)
+        except PreprocessError:
+            self._roi = None
+            raise
+        image = np.asarray(image)
         t1 = time.perf_counter()
-        px, score = self.keypoints(small)
-        if self.zoom:
-            px, score = self.zoomed(np.asarray(image), px, score)
+        px, score, look = self.look(image, roi=self._roi if self.track else None)
         self.last_detections = (px, score)
         t2 = time.perf_counter()
         res = self.solve(px, score)
         t3 = time.perf_counter()
+        self._roi = None if res is None else _detection_box(px, score, self.pnp["score_threshold"])
         if res is None:
             return None
         info = {"model_id": self.model_id, "mc_samples": 0,
                 "std": tuple(float(v) for v in np.sqrt(np.maximum(np.diag(res.cov), 0.0))),
-                "preprocess_s": t1 - t0, "model_s": t2 - t1, "pnp_s": t3 - t2,
+                "preprocess_s": t1 - t0, "model_s": t2 - t1, "pnp_s": t3 - t2, "look": look,
                 "keypoints": px, "scores": score, "inliers": res.inliers, "rms_px": res.rms_px}
         return Estimate(float(res.pose[0]), float(res.pose[1]), float(res.pose[2]), res.cov, info)
 
@@ -405,6 +493,12 @@ class KeypointEstimator:
         return res._replace(cov=res.cov * np.outer(k, k) + extra)
 
 
+def _detection_box(px: np.ndarray, score: np.ndarray, thr: float):
+    """(lo, hi) full-frame pixels spanned by the detections at or above ``thr``."""
+    det = px[score >= thr]
+    return det.min(axis=0), det.max(axis=0)
+
+
 def range_covariance(distance: float, sigma_10m: float, yaw_10m_deg: float) -> np.ndarray:
     """The (3, 3) covariance that grows with the dock's distance d, added to the fit's own.
 
@@ -429,8 +523,9 @@ def run_on_frames(est: KeypointEstimator, frames: Mapping[str, np.ndarray], limi
                   progress: bool = False):
     """Estimates for labelled frames (each with its own lens): list of Estimate-or-None, in order.
 
-    Full-resolution frames go through :meth:`KeypointEstimator.predict`, exactly what the node
-    runs; frames stored at the network's input size skip the resize and the zoomed second look.
+    Full-resolution frames go through the full look of :meth:`KeypointEstimator.predict` (the
+    node's path for a frame that follows no answer: resize, network, zoom, PnP); frames stored at
+    the network's input size skip the resize and the zoomed second look.
     """
     from tqdm import tqdm  # heavy optional import, only for the progress bar
 
@@ -443,6 +538,48 @@ def run_on_frames(est: KeypointEstimator, frames: Mapping[str, np.ndarray], limi
                                                      res.cov, {"scores": det[1], "rms_px": res.rms_px}))
     est.camera = est.trained_camera
     return out
+
+
+def run_tracked_on_frames(est: KeypointEstimator, frames: Mapping[str, np.ndarray], limit: Optional[int] = None,
+                          shift_px: float = 8.0, seed: int = 0, progress: bool = False) -> Dict[str, Any]:
+    """The tracked look on labelled full-resolution frames, each following an answer of its own full look.
+
+    A held-out frame has no previous frame, so the track it would follow is made from the same
+    frame: the full look's detections, when they gave an answer, shifted by a random offset
+    (``shift_px`` standard deviation per axis, about what a turning boat moves the dock between
+    frames at 30 Hz), are the region :meth:`KeypointEstimator.tracked` looks at. Returns
+    ``estimates`` (the tracked look's answer, None where the full look had none or the tracked
+    look lost it), ``followed`` (frames with a full-look answer), ``lost``, ``looks`` (count per
+    look) and ``ms_per_frame`` (median time of the tracked look and its fit).
+    """
+    from tqdm import tqdm  # heavy optional import, only for the progress bar
+
+    rng = np.random.default_rng(seed)
+    thr = est.pnp["score_threshold"]
+    n = len(frames["image"]) if limit is None else min(limit, len(frames["image"]))
+    out, times, looks = [], [], {}
+    followed = lost = 0
+    for i in tqdm(range(n), disable=not progress, mininterval=5.0, desc="tracked frames"):
+        det = _detections(est, frames, i)
+        first = None if det is None else est.solve(*det)
+        if first is None:
+            out.append(None)
+            continue
+        followed += 1
+        lo, hi = _detection_box(det[0], det[1], thr)
+        d = rng.normal(0.0, shift_px, 2)
+        img = np.asarray(frames["image"][i])
+        t0 = time.perf_counter()
+        px, score, look = est.look(img, roi=(lo + d, hi + d))
+        res = est.solve(px, score)
+        times.append(time.perf_counter() - t0)
+        looks[look] = looks.get(look, 0) + 1
+        lost += res is None
+        out.append(None if res is None else Estimate(float(res.pose[0]), float(res.pose[1]), float(res.pose[2]),
+                                                     res.cov, {"scores": score, "rms_px": res.rms_px, "look": look}))
+    est.camera = est.trained_camera
+    return {"estimates": out, "followed": followed, "lost": lost, "looks": looks, "shift_px": shift_px,
+            "ms_per_frame": 1e3 * float(np.median(times)) if times else None}
 
 
 #: The gates and range terms ``calibrate`` chooses among on the development frames.
@@ -469,11 +606,10 @@ def _detections(est: KeypointEstimator, frames: Mapping[str, np.ndarray], i: int
     img = frames["image"][i]
     if img.shape == (est.camera.height, est.camera.width):
         try:
-            small = est._prepare(img, None)
+            est._check(img, None)
         except PreprocessError:
             return None
-        px, score = est.keypoints(small)
-        return est.zoomed(img, px, score) if est.zoom else (px, score)
+        return est.look(np.asarray(img))[:2]
     return est.keypoints(img)
 
 

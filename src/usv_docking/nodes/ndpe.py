@@ -32,7 +32,9 @@ Parameters
     calibrated with ``--head fp32``, bf16 where the CPU has it
     natively, else fp32), ``~mc_samples`` (int, -1 = the checkpoint's; 0 = no
     uncertainty), ``~threads`` (int, 0 = torch's default), ``~tf_timeout``
-    (s, 0.1), ``~world_frame``, ``~base_frame`` (frames.yaml),
+    (s, 0.1), ``~track`` (true: a keypoint estimator looks around its previous
+    answer, :meth:`~usv_docking.ndpe.keypoint_estimator.KeypointEstimator.tracked`),
+    ``~track_max_gap`` (s, 0.5: only for a frame at most this much newer), ``~world_frame``, ``~base_frame`` (frames.yaml),
     ``~overlay_rate`` (Hz, 10), ``~overlay_scale`` (0.5). The checkpoint
     says what architecture and preprocessing it is.
 """
@@ -105,6 +107,7 @@ class NdpeNode:
         self.image_watch = SilenceWatch(param("startup_timeout", 10.0, float), time.monotonic())
         self.bad_encodings = set()  # each said once
         self.latency = collections.deque(maxlen=200)
+        self.predict_s = collections.deque(maxlen=200)  # wall time of each frame's predict [s]
         self.done = collections.deque(maxlen=200)  # wall times of published estimates
         self.pub = rospy.Publisher("~estimate", DockPoseEstimate, queue_size=5)
         self.pose_pub = rospy.Publisher("~dock_pose", PoseStamped, queue_size=5)
@@ -116,6 +119,10 @@ class NdpeNode:
         self.overlay_mount = None  # base_T_optical from tf
         self.overlay_dock = getattr(self.est, "dock", None) or load_dock_model()
         self.info_msg = None
+        self.track_max_gap = param("track_max_gap", 0.5, float)
+        if hasattr(self.est, "track"):
+            self.est.track = param("track", True, bool)
+        self.last_stamp = None  # the previous frame's stamp [s]
         self.belief_sub = None  # pbvs/dock, subscribed while ~overlay is
         self.belief = None
         self.diag = Updater()
@@ -274,9 +281,18 @@ class NdpeNode:
                 self.bad_encodings.add(msg.encoding)
                 rospy.logerr("ndpe: %s", encoding_hint(rospy.resolve_name("image"), msg.encoding))
             return None
+        stamp = msg.header.stamp.to_sec()
+        if self.last_stamp is not None and not 0.0 <= stamp - self.last_stamp <= self.track_max_gap \
+                and hasattr(self.est, "reset_track"):
+            self.est.reset_track()  # a gap or a jump back: the previous answer says nothing about this frame
+        self.last_stamp = stamp
         try:
             img = image_array(msg)
+            t0 = time.perf_counter()
             e = self.est.predict(img, encoding=msg.encoding)
+            self.predict_s.append(time.perf_counter() - t0)
+            if e is not None and "look" in e[4]:
+                self.counts["look_" + e[4]["look"]] += 1
             if e is None:  # the dock is not seen well enough: no estimate, nothing to warn about
                 self.counts["not_visible"] += 1
                 return img, None
@@ -331,10 +347,15 @@ class NdpeNode:
             lat = np.asarray(self.latency)
             stat.add("latency p50 [s]", "%.3f" % np.percentile(lat, 50))
             stat.add("latency p99 [s]", "%.3f" % np.percentile(lat, 99))
+        if self.predict_s:
+            stat.add("predict p50 [ms]", "%.1f" % (1e3 * np.percentile(np.asarray(self.predict_s), 50)))
         if self.camera_error is not None:
             stat.summary(DiagnosticStatus.ERROR, "camera_info refused: %s" % self.camera_error)
         for k in ("frames", "estimates", "dropped", "bad_frames", "no_pose", "not_visible", "camera_refused", "errors"):
             stat.add(k, str(c[k]))
+        for k in sorted(c):
+            if k.startswith("look_"):
+                stat.add("answers from the %s look" % k[5:].replace("_", " "), str(c[k]))
         stat.add("model", self.est.model_id)
         stat.add("precision", self.est.precision)
         stat.add("head precision", self.est.head_precision)
