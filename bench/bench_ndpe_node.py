@@ -583,6 +583,8 @@ def main() -> int:
                    help="image feeds per model, the first gives the headline numbers: replay (30 rendered frames "
                         "looped at 30 Hz: the node alone), render (every frame rendered on the same cores), "
                         "capacity (looped at 60 Hz) [%(default)s]")
+    p.add_argument("--launch-arg", action="append", dest="launch_args", default=[], metavar="NAME:=VALUE",
+                   help="an extra sim.launch argument for every run (e.g. ndpe_track:=false ndpe_threads:=0)")
     p.add_argument("--capacity-runs", type=int, default=1, help="runs of the capacity feed per model [%(default)s]")
     p.add_argument("--output", "-o", default=DEFAULT_OUTPUT, help="JSON result [bench/results/ndpe_node.json]")
     p.add_argument("--heldout", nargs="+", metavar="DIR",
