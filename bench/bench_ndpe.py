@@ -23,7 +23,7 @@ Writes ``bench/results/ndpe.json`` (``make bench-ndpe``)::
   (:meth:`~usv_docking.ndpe.keypoint_estimator.KeypointEstimator.tracked`).
   Held-out frames have no predecessor, so each frame's own full-look answer,
   shifted by a random 8 px, stands in for it
-  (:func:`~usv_docking.ndpe.keypoint_estimator.run_tracked_on_frames`): the
+  (:func:`~usv_docking.ndpe.keypoint_tuning.run_tracked_on_frames`): the
   same figures for the tracked look's answers, how many full-look answers it
   followed and lost, and its offline time per frame.
 * **Speed** (``hz``, latencies, ``cpu_cores``, ``peak_rss_mb``): the real
@@ -67,7 +67,8 @@ DEFAULT_MODELS = ["keypoints=models/ndpe.pt", "regression=models/ndpe_regression
 def run_estimator(path: str, frames: Dict[str, np.ndarray], limit: int = 0) -> Dict[str, Any]:
     """Every held-out frame through the estimator in ``path``: estimates (or None) and timing."""
     from usv_docking.ndpe.estimators import load_estimator
-    from usv_docking.ndpe.keypoint_estimator import KeypointEstimator, run_on_frames, run_tracked_on_frames
+    from usv_docking.ndpe.keypoint_estimator import KeypointEstimator
+    from usv_docking.ndpe.keypoint_tuning import run_on_frames, run_tracked_on_frames
 
     est = load_estimator(path, num_threads=2)
     n = len(frames["image"]) if not limit else min(limit, len(frames["image"]))

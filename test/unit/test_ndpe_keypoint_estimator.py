@@ -123,7 +123,7 @@ def _tables(n_near=200, n_far=60, seed=0):
 
 
 def test_gates_answer_the_most_with_none_confidently_wrong():
-    from usv_docking.ndpe.keypoint_estimator import choose_gates
+    from usv_docking.ndpe.keypoint_tuning import choose_gates
     tables, truth, visible = _tables()
     grid = {"score_threshold": (0.4,), "max_rms_px": (2.0, 3.0), "min_inlier_fraction": (0.0,),
             "min_keypoints": (5,), "max_range_m": (100.0,), "range_sigma_10m": (0.0, 1.0, 2.0),
@@ -149,7 +149,7 @@ def test_the_range_term_grows_with_distance_and_is_zero_when_off():
 
 
 def test_gates_keep_the_accuracy_bars_on_dev_before_answering_more():
-    from usv_docking.ndpe.keypoint_estimator import choose_gates
+    from usv_docking.ndpe.keypoint_tuning import choose_gates
     tables, truth, visible = _tables()
     grid = {"score_threshold": (0.4,), "max_rms_px": (2.0,), "min_inlier_fraction": (0.0,),
             "min_keypoints": (5,), "max_range_m": (8.0, 100.0), "range_sigma_10m": (0.0, 2.0),

@@ -13,7 +13,8 @@ import os
 import numpy as np
 import pytest
 
-from usv_docking.ndpe.keypoint_estimator import KeypointEstimator, _frame_camera
+from usv_docking.ndpe.keypoint_estimator import KeypointEstimator
+from usv_docking.ndpe.keypoint_tuning import _frame_camera
 from usv_docking.ndpe.preprocess import PreprocessError
 from usv_docking.ndpe.scoring import frame_errors
 from usv_docking.sim.keypoint_data import render_scene, scene_seeds

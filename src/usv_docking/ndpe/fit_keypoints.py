@@ -221,7 +221,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--resume", action="store_true", help="continue OUT.train.pt")
     ap.add_argument("--dock", help="dock model (default config/dock.yaml)")
     a = ap.parse_args(argv)
-    from usv_docking.ndpe.keypoint_estimator import build_checkpoint, calibrate, validate  # the rollout side
+    from usv_docking.ndpe.keypoint_estimator import build_checkpoint, validate  # the rollout side
+    from usv_docking.ndpe.keypoint_tuning import calibrate
 
     if a.tune:
         ckpt = calibrate(validate(read_checkpoint_file(a.tune), a.tune), load_frames(a.dev), progress=True)
