@@ -162,12 +162,15 @@ class DockingLaunchTest(unittest.TestCase):
         self.assertIsNotNone(self.wait_for(lambda: self.phase() == DockingState.PHASE_ABORTED, 5.0),
                              "phase after /pbvs/abort: %s" % self.phase())
         t0 = time.monotonic()
+        t_abort = rospy.get_time()  # sim time, the clock the controller's goal_timeout counts in
         # No goal after an abort: the controller's goal goes stale (goal_timeout 1 s) -> neutral.
         hit = self.wait_for(lambda: self.applied_after(t0, neutral), 5.0)
         self.assertIsNotNone(hit, "thrust went on after /pbvs/abort")
         # A small effort inside the ESC deadband is also a neutral PWM: the hold is judged from
-        # when the last goal is surely stale (goal_timeout 1 s of sim time, 2x real time here).
-        time.sleep(max(0.5, 1.5 - (time.monotonic() - t0)))
+        # when the last goal is surely stale, 1.5 s of sim time after the abort (goal_timeout 1 s),
+        # however far a loaded host lets the simulator fall behind its 2x real time.
+        self.assertIsNotNone(self.wait_for(lambda: rospy.get_time() >= t_abort + 1.5, 30.0),
+                             "simulated time stopped after /pbvs/abort")
         t1 = time.monotonic()
         time.sleep(2.0)
         held = self.applied_between(t1, time.monotonic())
