@@ -326,11 +326,6 @@ class KeypointEstimator:
             raise NdpeError("unusable camera_info: %s" % e) from e
         self.set_camera(cam)
 
-    def _prepare(self, image: np.ndarray, encoding: Optional[str]) -> np.ndarray:
-        """The checked frame resized to the network's input (PreprocessError for a bad frame)."""
-        a = self._check(image, encoding)
-        return cv2.resize(a, (self._w, self._h), interpolation=cv2.INTER_AREA)
-
     def _check(self, image: np.ndarray, encoding: Optional[str]) -> np.ndarray:
         a = np.asarray(image)
         if encoding not in (None, "mono8", "8UC1"):
@@ -371,14 +366,11 @@ class KeypointEstimator:
         det = score >= self.pnp["score_threshold"]
         if det.sum() < 3:
             return px, score
-        lo, hi = px[det].min(axis=0), px[det].max(axis=0)
+        lo, hi = _detection_box(px, score, self.pnp["score_threshold"])
         if np.any(hi - lo > ZOOM_MAX_SPAN):
             return px, score
         ch, cw = ZOOM_CROP
-        H, W = image.shape
-        c = (lo + hi) / 2.0
-        x0 = int(np.clip(round(c[0] - cw / 2), 0, W - cw))
-        y0 = int(np.clip(round(c[1] - ch / 2), 0, H - ch))
+        x0, y0 = _window(image.shape, (lo + hi) / 2.0, ch, cw)
         pz, sz = self._net(image[y0:y0 + ch, x0:x0 + cw], self._fwd_zoom)
         if (sz >= self.pnp["score_threshold"]).sum() < det.sum():
             return px, score
@@ -403,17 +395,14 @@ class KeypointEstimator:
         else:
             return None
         fw, fh = int(round(cw / sc)), int(round(ch / sc))
-        H, W = image.shape
-        c = (lo + hi) / 2.0
-        x0 = int(np.clip(round(c[0] - fw / 2.0), 0, W - fw))
-        y0 = int(np.clip(round(c[1] - fh / 2.0), 0, H - fh))
+        x0, y0 = _window(image.shape, (lo + hi) / 2.0, fh, fw)
         crop = image[y0:y0 + fh, x0:x0 + fw]
         if sc != 1.0:
             crop = cv2.resize(crop, (cw, ch), interpolation=cv2.INTER_AREA)
         px, score = self._net(crop, fwd)
         return (px + 0.5) / sc - 0.5 + [x0, y0], score, look
 
-    def look(self, image: np.ndarray, small: Optional[np.ndarray] = None, roi=None) -> tuple:
+    def look(self, image: np.ndarray, roi=None) -> tuple:
         """Keypoints (K, 2) full-frame, scores (K,) and which look gave them, for a checked frame.
 
         With ``roi`` (the previous answer's detections) the tracked look; otherwise, or when the
@@ -423,9 +412,7 @@ class KeypointEstimator:
             t = self.tracked(image, roi)
             if t is not None:
                 return t
-        if small is None:
-            small = cv2.resize(image, (self._w, self._h), interpolation=cv2.INTER_AREA)
-        px, score = self.keypoints(small)
+        px, score = self.keypoints(cv2.resize(image, (self._w, self._h), interpolation=cv2.INTER_AREA))
         if not self.zoom:
             return px, score, "full"
         pz, sz = self.zoomed(image, px, score)
@@ -496,6 +483,12 @@ def _detection_box(px: np.ndarray, score: np.ndarray, thr: float):
     """(lo, hi) full-frame pixels spanned by the detections at or above ``thr``."""
     det = px[score >= thr]
     return det.min(axis=0), det.max(axis=0)
+
+
+def _window(shape, centre: np.ndarray, h: int, w: int):
+    """Top-left corner (x0, y0) of the h x w window centred on ``centre`` (x, y), kept inside a frame of ``shape``."""
+    H, W = shape
+    return (int(np.clip(round(centre[0] - w / 2.0), 0, W - w)), int(np.clip(round(centre[1] - h / 2.0), 0, H - h)))
 
 
 def range_covariance(distance: float, sigma_10m: float, yaw_10m_deg: float) -> np.ndarray:

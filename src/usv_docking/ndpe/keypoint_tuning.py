@@ -29,6 +29,13 @@ def _frame_camera(lens_row: np.ndarray) -> FisheyeCamera:
                          fov=fov)
 
 
+def _estimate(res, info: Dict[str, Any]) -> Optional[Estimate]:
+    """An Estimate from a PnP fit (None for none), with ``info`` and the fit's RMS residual."""
+    if res is None:
+        return None
+    return Estimate(float(res.pose[0]), float(res.pose[1]), float(res.pose[2]), res.cov, dict(info, rms_px=res.rms_px))
+
+
 def run_on_frames(est: KeypointEstimator, frames: Mapping[str, np.ndarray], limit: Optional[int] = None,
                   progress: bool = False):
     """Estimates for labelled frames (each with its own lens): list of Estimate-or-None, in order.
@@ -44,8 +51,7 @@ def run_on_frames(est: KeypointEstimator, frames: Mapping[str, np.ndarray], limi
     for i in tqdm(range(n), disable=not progress, mininterval=5.0, desc="frames"):
         det = _detections(est, frames, i)
         res = None if det is None else est.solve(*det)
-        out.append(None if res is None else Estimate(float(res.pose[0]), float(res.pose[1]), float(res.pose[2]),
-                                                     res.cov, {"scores": det[1], "rms_px": res.rms_px}))
+        out.append(_estimate(res, {"scores": det[1]}))
     est.camera = est.trained_camera
     return out
 
@@ -85,8 +91,7 @@ def run_tracked_on_frames(est: KeypointEstimator, frames: Mapping[str, np.ndarra
         times.append(time.perf_counter() - t0)
         looks[look] = looks.get(look, 0) + 1
         lost += res is None
-        out.append(None if res is None else Estimate(float(res.pose[0]), float(res.pose[1]), float(res.pose[2]),
-                                                     res.cov, {"scores": score, "rms_px": res.rms_px, "look": look}))
+        out.append(_estimate(res, {"scores": score, "look": look}))
     est.camera = est.trained_camera
     return {"estimates": out, "followed": followed, "lost": lost, "looks": looks, "shift_px": shift_px,
             "ms_per_frame": 1e3 * float(np.median(times)) if times else None}
