@@ -22,6 +22,8 @@
   <arg name="controller_config" default=""/>
   <arg name="hold" default="8.0"/>
   <arg name="coast" default="6.0"/>
+  <!-- The steps as a YAML list of [v m/s, omega rad/s]; empty: the full test (control/identify.py DEFAULT_STEPS). -->
+  <arg name="steps" default=""/>
   <!-- source:=sim only. start: the dock as seen from base_link; far behind, out of the way. -->
   <arg name="seed" default="0"/>
   <arg name="start" default="[-60.0, 0.0, 0.0]"/>
@@ -56,6 +58,7 @@
   <node pkg="usv_docking" type="step_test_node" name="step_test" output="screen">
     <param name="hold" value="$(arg hold)"/>
     <param name="coast" value="$(arg coast)"/>
+    <rosparam if="$(eval steps != '')" param="steps" subst_value="true">$(arg steps)</rosparam>
     <remap from="odom" to="/camera/odom/sample"/>
   </node>
 
