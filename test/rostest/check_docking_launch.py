@@ -7,7 +7,8 @@ the MCU's watchdog (neutral) and the controller says the link is lost, thrust re
 the replug; /pbvs/abort ends in ABORTED with neutral; a second /pbvs/start docks, judged on
 ground truth; a killed controller leaves the MCU neutral on its watchdog.
 ``estimates`` (docking_launch_ndpe.test, the NDPE as the user runs it): after /pbvs/start the
-filter accepts ndpe_node's estimates and the supervisor finds the dock and approaches it.
+filter accepts ndpe_node's estimates, the supervisor finds the dock and approaches it, and it
+docks, judged on ground truth.
 """
 
 import os
@@ -181,6 +182,9 @@ class DockingLaunchTest(unittest.TestCase):
         timeout = rospy.get_param("~dock_timeout", 240.0)  # [s] wall
         self.assertTrue(self.call["pbvs/start"]().success, "no restart from ABORTED")
         self.assertIsNotNone(self.wait_for(lambda: self.phase() != DockingState.PHASE_ABORTED, 10.0))
+        self.wait_docked(timeout)
+
+    def wait_docked(self, timeout):
         done = self.wait_for(lambda: self.phase() in (DockingState.PHASE_DOCKED, DockingState.PHASE_ABORTED), timeout)
         self.assertEqual(done and self.phase(), DockingState.PHASE_DOCKED,
                          "not DOCKED within %.0f s: phase %s, %s" % (timeout, self.phase(),
@@ -213,6 +217,10 @@ class DockingLaunchTest(unittest.TestCase):
                         % (timeout, self.phase(), s.accepted_estimates, s.rejected_estimates, s.reason))
         self.assertGreater(s.accepted_estimates, 0)
         self.wait_thrust()
+        self.wait_docked(rospy.get_param("~dock_timeout", 300.0))
+        s = self.state
+        rospy.loginfo("docking_launch_ndpe: DOCKED at %.1f s sim time; %d accepted, %d rejected",
+                      rospy.get_time(), s.accepted_estimates, s.rejected_estimates)
 
 
 if __name__ == "__main__":
