@@ -1,4 +1,4 @@
-"""Fisheye PnP of the dock's keypoints: exact, robust to outliers, calibrated covariance, refuses too few."""
+"""Fisheye PnP of the dock's keypoints: exact (a waving boat too), robust to outliers, one keypoint per spot, calibrated covariance, refuses too few."""
 
 from __future__ import annotations
 
@@ -18,9 +18,12 @@ CAM = FisheyeCamera.t265()
 MOUNT = CameraMount(0.45, 0.0, 0.25)
 
 
-def _view(rel: Pose2D, roll=0.0, pitch=0.0):
-    """Pixels and visibility of the keypoints for the dock at ``rel`` = B_T_D (boat rolled/pitched)."""
-    base_T_dock = Transform3D.from_quaternion((rel.x, rel.y, 0.0), quaternion_from_rpy(roll, pitch, rel.yaw))
+def _view(rel: Pose2D, roll=0.0, pitch=0.0, heave=0.0):
+    """Pixels and visibility of the keypoints for the dock at the planar ``rel`` from a boat that waves
+    roll, pitch and heave (the simulator's ``W_T_B = Q A``, so ``B_T_D = A^-1 Q``)."""
+    attitude = Transform3D.from_quaternion((0.0, 0.0, heave), quaternion_from_rpy(roll, pitch, 0.0))
+    planar = Transform3D.from_quaternion((rel.x, rel.y, 0.0), quaternion_from_rpy(0.0, 0.0, rel.yaw))
+    base_T_dock = attitude.inverse().compose(planar)
     opt_T_dock = MOUNT.base_T_optical.inverse().compose(base_T_dock)
     p = KP @ opt_T_dock.R.T + opt_T_dock.t
     return CAM.project(p), DOCK.keypoint_visibility(CAM, opt_T_dock, p)
@@ -45,6 +48,42 @@ def test_wave_roll_and_pitch_do_not_bias_the_planar_pose():
     px, vis = _view(rel, roll=math.radians(2.5), pitch=math.radians(-2.0))
     res = solve_dock_pose(CAM, MOUNT.base_T_optical, KP, px, vis.astype(float))
     assert np.all(np.abs(_err(res, rel)) < [0.01, 0.01, math.radians(0.2)])
+
+
+@pytest.mark.parametrize("rel", [Pose2D(9.0, 0.5, 0.1), Pose2D(6.0, -2.0, -0.4)])
+def test_a_pitched_boat_far_from_the_dock_gives_the_exact_planar_pose(rel):
+    # 3 deg of pitch lifts a dock 9 m ahead by ~0.5 m in base_link: the level priors are on the
+    # boat's attitude, so they do not pull the fit off (a prior on the dock's own height would).
+    px, vis = _view(rel, roll=math.radians(-2.0), pitch=math.radians(3.0), heave=0.02)
+    res = solve_dock_pose(CAM, MOUNT.base_T_optical, KP, px, vis.astype(float))
+    assert res is not None and res.rms_px < 0.1
+    np.testing.assert_allclose(_err(res, rel), 0.0, atol=2e-3)
+    # The attitude itself is what the priors may pull a little (heave trades against pitch far out).
+    np.testing.assert_allclose(res.full[3:5], [math.radians(-2.0), math.radians(3.0)], atol=math.radians(0.5))
+
+
+def test_one_spot_is_one_keypoint():
+    rel = Pose2D(3.0, 0.2, 0.1)
+    px, vis = _view(rel)
+    w = vis.astype(float)
+    seen = np.nonzero(vis)[0]
+    hidden = np.nonzero(~vis)[0][0]
+    px = px.copy()
+    px[hidden] = px[seen[0]] + [1.0, -1.0]   # a corner it cannot see, guessed onto one it sees
+    w[hidden] = 0.5
+    res = solve_dock_pose(CAM, MOUNT.base_T_optical, KP, px, w)
+    assert res is not None and not res.inliers[hidden] and res.inliers[seen[0]]
+    np.testing.assert_allclose(_err(res, rel), 0.0, atol=2e-3)
+    # Of two detections on one spot the weaker is dropped before any fit; apart, both stay.
+    from usv_docking.ndpe.dock_pnp import _shadowed
+    two = np.array([[100.0, 100.0], [101.5, 99.0], [140.0, 100.0]])
+    np.testing.assert_array_equal(_shadowed(two, np.array([0.4, 0.9, 0.5]), np.ones(3, bool)), [True, False, False])
+    np.testing.assert_array_equal(_shadowed(two, np.array([0.4, 0.9, 0.5]), np.array([True, False, True])),
+                                  [False, False, False])
+    # Detections folded onto four spots are four keypoints: too few for a pose.
+    folded = px.copy()
+    folded[seen] = px[seen[np.arange(len(seen)) % 4]] + 0.5
+    assert solve_dock_pose(CAM, MOUNT.base_T_optical, KP, folded, vis.astype(float)) is None
 
 
 def test_two_gross_outliers_are_down_weighted():

@@ -158,3 +158,52 @@ def test_gates_keep_the_accuracy_bars_on_dev_before_answering_more():
     # The far answers (1.5 m off at 9-11 m) would break the 5-10 m RMSE bar: the range gate drops them.
     assert pnp["max_range_m"] == 8.0 and fig["dev_within_bars"] and fig["dev_answered"] == 200
     assert fig["dev_confident_wrong"] == 0
+
+
+def test_gates_score_as_the_bench_does_and_refuse_a_fit_unsure_of_its_yaw():
+    # Far answers whose base_link position is right but whose heading is 6 deg off: the boat's pose in
+    # the dock frame is ~1 m off, which only the dock-frame scoring sees. Their fits say their yaw is
+    # loose (sigma 2 deg); the yaw-sigma gate refuses them and the bars hold.
+    from usv_docking.ndpe.keypoint_tuning import choose_gates
+    from usv_docking.ndpe.scoring import frame_errors
+    tables, truth, visible = _tables()
+    t = tables[0.4]
+    far = (truth[:, 0] > 8.5) & visible
+    t["pose"][far, 1] = truth[far, 1] + 0.01
+    t["pose"][far, 2] = truth[far, 2] + math.radians(6.0)
+    t["cov"][far, 2, 2] = math.radians(2.0) ** 2
+    t["cov"][~far, 2, 2] = math.radians(0.3) ** 2
+    assert np.all(frame_errors(t["pose"][far], truth[far])["pos"] > 0.9)
+    grid = {"score_threshold": (0.4,), "max_rms_px": (2.0,), "min_inlier_fraction": (0.0,),
+            "min_keypoints": (5,), "max_range_m": (100.0,), "range_sigma_10m": (0.0, 2.0),
+            "range_yaw_10m_deg": (0.0, 20.0)}
+    _pnp, loose = choose_gates(tables, truth, visible, grid)
+    assert not loose["dev_within_bars"] or loose["dev_answered"] == 200
+    pnp, fig = choose_gates(tables, truth, visible, dict(grid, max_yaw_sigma_deg=(1.0, 180.0)))
+    assert pnp["max_yaw_sigma_deg"] == 1.0 and fig["dev_within_bars"] and fig["dev_confident_wrong"] == 0
+    assert fig["dev_answered"] == 200
+
+
+def test_solve_refuses_a_loose_yaw_and_a_pose_that_does_not_explain_its_view(ckpt):
+    from usv_docking.fisheye import CameraMount
+    from usv_docking.geometry import Transform3D, quaternion_from_rpy
+    est = KeypointEstimator(ckpt)
+    mount = CameraMount(0.45, 0.0, 0.25)
+    base_T_dock = Transform3D.from_quaternion((4.0, 0.3, 0.0), quaternion_from_rpy(0.0, 0.0, 0.1))
+    opt_T_dock = mount.base_T_optical.inverse().compose(base_T_dock)
+    pts = est.points @ opt_T_dock.R.T + opt_T_dock.t
+    px = est.camera.project(pts)
+    vis = est.dock.keypoint_visibility(est.camera, opt_T_dock, pts)
+    score = np.where(vis, 0.9, 0.0)
+    base = dict(est.pnp, min_keypoints=5)
+    res = est.solve(px, score, base)
+    assert res is not None and est.explained(res) == 1.0
+    assert est.solve(px, score, dict(base, max_yaw_sigma_deg=1e-3)) is None
+    # Drop every other keypoint it sees: the pose (still right) puts the dropped ones in view too.
+    keep = np.nonzero(vis)[0][::2]
+    few = np.zeros_like(score)
+    few[keep] = 0.9
+    res5 = est.solve(px, few, base)
+    assert res5 is not None and est.explained(res5) == pytest.approx(len(keep) / vis.sum())
+    assert len(keep) / vis.sum() < 0.75
+    assert est.solve(px, few, dict(base, min_explained=0.75)) is None

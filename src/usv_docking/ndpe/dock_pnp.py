@@ -5,16 +5,20 @@ network's peak score), the camera's own calibration (``camera_info``:
 Kannala-Brandt, :class:`~usv_docking.fisheye.FisheyeCamera`) and the mount
 ``B_T_O``, :func:`solve_dock_pose` finds ``B_T_D``:
 
-1. **Initial pose.** The keypoints within 80 deg of the axis are undistorted
+1. **Initial pose.** Of two detections on the same spot only the stronger is
+   kept (the network's confusion of two corners). The keypoints within 80 deg of the axis are undistorted
    to the normalised plane (``cv2.fisheye.undistortPoints``) and
    ``cv2.solvePnPRansac`` (EPnP hypotheses, a 3 px threshold scaled to the
    normalised plane) finds the pose and the inliers.
-2. **Refinement** over all six degrees of freedom of the dock in ``base_link``
-   (x, y, z, roll, pitch, yaw) by Gauss-Newton on the reprojection error in
-   pixels through the exact fisheye model, with Huber weights (1.5 px) and weak
-   priors that the dock floats level at the water line (z 5 cm, roll and pitch
-   4 deg: the boat's wave motion), which keep the problem well posed when few
-   keypoints are seen.
+2. **Refinement** over all six degrees of freedom by Gauss-Newton on the
+   reprojection error in pixels through the exact fisheye model, with Huber
+   weights (1.5 px). The six are the dock's planar pose (x, y, yaw) in the
+   levelled base frame and the boat's wave attitude (heave, roll, pitch), so
+   ``B_T_D = A^-1 Q`` (:func:`base_T_dock`): the weak priors that the boat
+   rides level at the water line (heave 5 cm, roll and pitch 4 deg) hold at
+   any distance (a pitch of 3 deg lifts a dock 10 m ahead by half a metre in
+   base_link, which a prior on the dock's own height would fight), and keep
+   the problem well posed when few keypoints are seen.
 3. **Covariance** of (x, y, yaw): ``s^2 (J^T W J + P)^-1`` with ``s`` the
    weighted RMS residual (at least ``min_pixel_sigma``), times a scale
    calibrated on the development set so the 2-sigma coverage is what it says.
@@ -34,11 +38,13 @@ import numpy as np
 from usv_docking.fisheye import FisheyeCamera
 from usv_docking.geometry import Transform3D
 
-__all__ = ["PnpResult", "solve_dock_pose", "MIN_KEYPOINTS"]
+__all__ = ["PnpResult", "solve_dock_pose", "base_T_dock", "MIN_KEYPOINTS"]
 
 #: Fewer keypoints than this: no pose (the dock is not seen well enough).
 MIN_KEYPOINTS = 5
 _HUBER_PX = 1.5
+#: Two detections closer than this [px] are one spot: the weaker is dropped (:func:`_shadowed`).
+_SAME_PX = 4.0
 #: A detection further than this from the fitted pose's projection is an outlier [px].
 _INLIER_PX = 6.0
 _PRIOR_SIGMA = np.array([np.inf, np.inf, 0.05, math.radians(4.0), math.radians(4.0), np.inf])
@@ -51,14 +57,7 @@ class PnpResult(NamedTuple):
     cov: np.ndarray
     inliers: np.ndarray
     rms_px: float
-    full: np.ndarray  # (6,) x, y, z, roll, pitch, yaw
-
-
-def _rpy(R: np.ndarray):
-    yaw = math.atan2(R[1, 0], R[0, 0])
-    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
-    roll = math.atan2(R[2, 1], R[2, 2])
-    return roll, pitch, yaw
+    full: np.ndarray  # (6,) x, y, heave, roll, pitch, yaw (:func:`base_T_dock`)
 
 
 def _rotations(rpy: np.ndarray) -> np.ndarray:
@@ -79,17 +78,74 @@ def _rotations(rpy: np.ndarray) -> np.ndarray:
     return R
 
 
+def _base_T_dock(ps: np.ndarray):
+    """``B_T_D`` (R (N, 3, 3), t (N, 3)) for each row (x, y, heave, roll, pitch, yaw) of ``ps``.
+
+    The boat's wave attitude A = T(0, 0, heave) Ry(pitch) Rx(roll) tilts base_link against the
+    level water, and the dock lies at the planar pose Q = (x, y, yaw) in the levelled base frame:
+    ``B_T_D = A^-1 Q`` (``W_T_B = Q_W_B A``, the simulator's base_transform). So the priors on
+    heave, roll and pitch are the boat's own motion, whatever the distance to the dock.
+    """
+    n = len(ps)
+    zero = np.zeros(n)
+    A_inv = _rotations(np.stack([-ps[:, 3], zero, zero], 1)) @ _rotations(np.stack([zero, -ps[:, 4], zero], 1))
+    Rz = _rotations(np.stack([zero, zero, ps[:, 5]], 1))
+    R = A_inv @ Rz
+    t = np.einsum("nij,nj->ni", A_inv, np.stack([ps[:, 0], ps[:, 1], -ps[:, 2]], 1))
+    return R, t
+
+
+def base_T_dock(full: np.ndarray) -> Transform3D:
+    """The fitted ``B_T_D`` of a :class:`PnpResult`'s ``full`` (x, y, heave, roll, pitch, yaw)."""
+    R, t = _base_T_dock(np.asarray(full, dtype=float)[None])
+    return Transform3D(R[0], t[0])
+
+
+def _params_from(base_T_dock: Transform3D) -> np.ndarray:
+    """(x, y, heave, roll, pitch, yaw) of :func:`_base_T_dock` for a full ``B_T_D``: R = Rx(-roll) Ry(-pitch) Rz(yaw)."""
+    R, t = base_T_dock.R, base_T_dock.t
+    a = math.atan2(-R[1, 2], R[2, 2])
+    b = math.asin(max(-1.0, min(1.0, R[0, 2])))
+    c = math.atan2(-R[0, 1], R[0, 0])
+    zero = np.zeros(1)
+    A_inv = (_rotations(np.stack([[a], zero, zero], 1)) @ _rotations(np.stack([zero, [b], zero], 1)))[0]
+    v = A_inv.T @ t
+    return np.array([v[0], v[1], -v[2], -a, -b, c])
+
+
 def _jacobian(camera, opt_T_base, p, pts_d, px, eps):
     """Residuals (2N,) at ``p`` and their forward-difference Jacobian (2N, 6), in one projection call."""
     ps = np.tile(p, (7, 1))
     ps[1:] += np.diag(eps)
-    R = np.einsum("ij,njk->nik", opt_T_base.R, _rotations(ps[:, 3:]))        # O_R_D per hypothesis
-    t = ps[:, :3] @ opt_T_base.R.T + opt_T_base.t                             # O_t_D
+    B_R_D, B_t_D = _base_T_dock(ps)
+    R = np.einsum("ij,njk->nik", opt_T_base.R, B_R_D)                         # O_R_D per hypothesis
+    t = B_t_D @ opt_T_base.R.T + opt_T_base.t                                 # O_t_D
     cam_pts = np.einsum("nik,mk->nmi", R, pts_d) + t[:, None, :]
     uv = camera.project(cam_pts.reshape(-1, 3)).reshape(7, len(pts_d), 2) - px
     r0 = uv[0].ravel()
     J = ((uv[1:].reshape(6, -1) - r0) / eps[:, None]).T
     return r0, J
+
+
+def _shadowed(px: np.ndarray, w: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """(K,) True for a detection within :data:`_SAME_PX` of a stronger one: one spot in the image is one keypoint.
+
+    The network sometimes puts two of the dock's corners on the same spot (the corner it sees,
+    and one it cannot see, guessed there); PnP would then fit both. The weaker one is dropped.
+    """
+    idx = np.nonzero(use)[0]
+    out = np.zeros(len(w), bool)
+    if len(idx) < 2:
+        return out
+    d = np.hypot(*(px[idx, None, :] - px[None, idx, :]).transpose(2, 0, 1))
+    close = (d < _SAME_PX) & ~np.eye(len(idx), dtype=bool)
+    order = np.argsort(-w[idx], kind="stable")
+    kept = np.zeros(len(idx), bool)
+    for a in order:
+        if not (close[a] & kept).any():
+            kept[a] = True
+    out[idx[~kept]] = True
+    return out
 
 
 def solve_dock_pose(camera: FisheyeCamera, base_T_optical: Transform3D, points_dock: np.ndarray,
@@ -107,6 +163,7 @@ def solve_dock_pose(camera: FisheyeCamera, base_T_optical: Transform3D, points_d
     px = np.asarray(pixels, dtype=float)
     pts = np.asarray(points_dock, dtype=float)
     use = (w > 0) & np.all(np.isfinite(px), axis=1)
+    use &= ~_shadowed(px, w, use)
     if use.sum() < MIN_KEYPOINTS:
         return None
     rays = camera.unproject(px[use])
@@ -129,9 +186,7 @@ def solve_dock_pose(camera: FisheyeCamera, base_T_optical: Transform3D, points_d
             return None
     R_od, _ = cv2.Rodrigues(rvec)
     opt_T_dock = Transform3D(R_od, tvec.ravel())
-    base_T_dock = base_T_optical.compose(opt_T_dock)
-    r, pch, y = _rpy(base_T_dock.R)
-    p = np.array([base_T_dock.t[0], base_T_dock.t[1], base_T_dock.t[2], r, pch, y])
+    p = _params_from(base_T_optical.compose(opt_T_dock))
     if not np.all(np.isfinite(p)) or np.hypot(p[0], p[1]) > 100.0:
         return None
     opt_T_base = base_T_optical.inverse()

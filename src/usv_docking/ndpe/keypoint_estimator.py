@@ -18,9 +18,11 @@ What runs on the boat (no rospy, nothing from the simulator)::
    the residuals times ``pnp.cov_scale`` (calibrated on development frames).
    A term that grows with the dock's distance (:func:`range_covariance`) is added.
 4. No estimate (``None``) when fewer than ``pnp.min_keypoints`` keypoints are
-   found, PnP fails, the fit's RMS residual exceeds ``pnp.max_rms_px`` or the dock
-   is further than ``pnp.max_range_m``: a frame without the dock gives nothing
-   rather than a guess.
+   found, PnP fails, the fit's RMS residual exceeds ``pnp.max_rms_px``, the dock
+   is further than ``pnp.max_range_m``, the fit's own yaw sigma exceeds
+   ``pnp.max_yaw_sigma_deg``, or its inliers are fewer than ``pnp.min_explained`` of
+   the keypoints its pose puts in view (:meth:`KeypointEstimator.explained`): a frame
+   without the dock gives nothing rather than a guess.
 
 Steps 1-2 are the *full look* (with a second, full-resolution look at a far dock,
 :meth:`KeypointEstimator.zoomed`). A frame that follows an answer takes the *tracked
@@ -42,8 +44,8 @@ Checkpoint (``format: usv_docking.ndpe_keypoints/1``), plain types and tensors
     mount           base_T_optical: {"R": 3x3, "t": 3}
     input           {"scale": 0.5, "mean": 0.45, "std": 0.25}
     pnp             {"score_threshold", "min_keypoints", "max_rms_px", "min_inlier_fraction", "max_range_m",
-                     "min_pixel_sigma", "cov_scale", "range_sigma_10m", "range_yaw_10m_deg"}: the gates and
-                     the covariance model, tuned on dev frames
+                     "max_yaw_sigma_deg", "min_explained", "min_pixel_sigma", "cov_scale", "yaw_cov_scale", "range_sigma_10m",
+                     "range_yaw_10m_deg"}: the gates and the covariance model, tuned on dev frames
     train, metrics  how it was trained; development-set figures
 """
 
@@ -64,7 +66,7 @@ from usv_docking.dock_model import DockModel, DockModelError
 from usv_docking.fisheye import CameraMount, FisheyeCamera
 from usv_docking.geometry import Transform3D
 from usv_docking.ndpe.checkpoint import read_checkpoint_file
-from usv_docking.ndpe.dock_pnp import MIN_KEYPOINTS, solve_dock_pose
+from usv_docking.ndpe.dock_pnp import MIN_KEYPOINTS, base_T_dock, solve_dock_pose
 from usv_docking.ndpe.infer import Estimate
 from usv_docking.ndpe.keypoint_model import INPUT_MEAN, INPUT_STD, KeypointNet, decode
 from usv_docking.ndpe.preprocess import NdpeError, PreprocessError
@@ -76,13 +78,16 @@ FORMAT = "usv_docking.ndpe_keypoints/1"
 DEFAULT_MOUNT = CameraMount(0.45, 0.0, 0.25)
 _PNP_DEFAULTS = {"score_threshold": 0.3, "min_keypoints": MIN_KEYPOINTS, "max_rms_px": 4.0,
                  "min_pixel_sigma": 0.7, "cov_scale": 1.0, "min_inlier_fraction": 0.0,
-                 "max_range_m": 100.0, "range_sigma_10m": 0.0, "range_yaw_10m_deg": 0.0, "yaw_cov_scale": 1.0}
+                 "max_range_m": 100.0, "range_sigma_10m": 0.0, "range_yaw_10m_deg": 0.0, "yaw_cov_scale": 1.0,
+                 "max_yaw_sigma_deg": 180.0, "min_explained": 0.0}
 #: Bounds of every pnp setting; the ones after ``cov_scale`` are optional (their default: no such gate / term).
 _PNP_BOUNDS = {"score_threshold": (0.0, 1.0), "min_keypoints": (4, 256), "max_rms_px": (0.1, 100.0),
                "min_pixel_sigma": (0.01, 100.0), "cov_scale": (1e-4, 1e4), "min_inlier_fraction": (0.0, 1.0),
                "max_range_m": (0.5, 1000.0), "range_sigma_10m": (0.0, 100.0), "range_yaw_10m_deg": (0.0, 180.0),
+               "max_yaw_sigma_deg": (0.01, 180.0), "min_explained": (0.0, 1.0),
                "yaw_cov_scale": (1e-4, 1e4)}
-_PNP_OPTIONAL = ("min_inlier_fraction", "max_range_m", "range_sigma_10m", "range_yaw_10m_deg", "yaw_cov_scale")
+_PNP_OPTIONAL = ("min_inlier_fraction", "max_range_m", "range_sigma_10m", "range_yaw_10m_deg", "yaw_cov_scale",
+                 "max_yaw_sigma_deg", "min_explained")
 #: A first pass whose detections span less than this [px, full frame] takes a second look at a
 #: full-resolution crop of ZOOM_CROP (rows, columns) around them (:meth:`KeypointEstimator.zoomed`).
 ZOOM_MAX_SPAN = 130.0
@@ -455,8 +460,11 @@ class KeypointEstimator:
         Gates: at least ``min_keypoints`` detections above ``score_threshold``, a fit with at least
         ``min_keypoints`` inliers that are at least ``min_inlier_fraction`` of the detections, an
         RMS residual over the inliers of at most ``max_rms_px``, and a dock no further than
-        ``max_range_m``. The covariance is the fit's (its yaw row and column scaled by
-        ``yaw_cov_scale``) plus :func:`range_covariance`.
+        ``max_range_m``, whose yaw the fit itself pins down to ``max_yaw_sigma_deg`` (its own
+        residual-scatter sigma, before the calibrated scales: far away the dock's heading rests on
+        a pixel or two of perspective, and a fit that says so is refused rather than answered).
+        The covariance is the fit's (its yaw row and column scaled by ``yaw_cov_scale``) plus
+        :func:`range_covariance`.
         """
         p = self.pnp if pnp is None else pnp
         w = np.where(score >= p["score_threshold"], score, 0.0)
@@ -474,9 +482,26 @@ class KeypointEstimator:
         d = math.hypot(float(res.pose[0]), float(res.pose[1]))
         if d > p.get("max_range_m", _PNP_DEFAULTS["max_range_m"]):
             return None
+        yaw_sigma = math.degrees(math.sqrt(max(float(res.cov[2, 2]), 0.0) / p["cov_scale"]))
+        if yaw_sigma > p.get("max_yaw_sigma_deg", _PNP_DEFAULTS["max_yaw_sigma_deg"]):
+            return None
+        if p.get("min_explained", 0.0) > 0.0 and self.explained(res) < p["min_explained"]:
+            return None
         k = np.array([1.0, 1.0, math.sqrt(p.get("yaw_cov_scale", 1.0))])
         extra = range_covariance(d, p.get("range_sigma_10m", 0.0), p.get("range_yaw_10m_deg", 0.0))
         return res._replace(cov=res.cov * np.outer(k, k) + extra)
+
+
+    def explained(self, res) -> float:
+        """The share of the keypoints the fitted pose says are in view (and behind no block) that the fit rests on.
+
+        A right pose explains what it predicts: nearly every keypoint it puts in view is among
+        its inliers. A pose made up from a few confused detections (glare taken for a block, two
+        corners swapped) puts keypoints in view that the network did not find.
+        """
+        opt_T_dock = self.base_T_optical.inverse().compose(base_T_dock(res.full))
+        seen = self.dock.keypoint_visibility(self.camera, opt_T_dock)
+        return float((res.inliers & seen).sum()) / max(int(seen.sum()), 1)
 
 
 def _detection_box(px: np.ndarray, score: np.ndarray, thr: float):
