@@ -86,12 +86,18 @@ def _base_T_dock(ps: np.ndarray):
     ``B_T_D = A^-1 Q`` (``W_T_B = Q_W_B A``, the simulator's base_transform). So the priors on
     heave, roll and pitch are the boat's own motion, whatever the distance to the dock.
     """
-    n = len(ps)
-    zero = np.zeros(n)
-    A_inv = _rotations(np.stack([-ps[:, 3], zero, zero], 1)) @ _rotations(np.stack([zero, -ps[:, 4], zero], 1))
-    Rz = _rotations(np.stack([zero, zero, ps[:, 5]], 1))
-    R = A_inv @ Rz
-    t = np.einsum("nij,nj->ni", A_inv, np.stack([ps[:, 0], ps[:, 1], -ps[:, 2]], 1))
+    ca, sa = np.cos(-ps[:, 3]), np.sin(-ps[:, 3])
+    cb, sb = np.cos(-ps[:, 4]), np.sin(-ps[:, 4])
+    cc, sc = np.cos(ps[:, 5]), np.sin(ps[:, 5])
+    A_inv = np.empty((len(ps), 3, 3))  # Rx(-roll) Ry(-pitch)
+    A_inv[:, 0] = np.stack([cb, np.zeros_like(cb), sb], 1)
+    A_inv[:, 1] = np.stack([sa * sb, ca, -sa * cb], 1)
+    A_inv[:, 2] = np.stack([-ca * sb, sa, ca * cb], 1)
+    R = np.empty_like(A_inv)  # A^-1 Rz(yaw)
+    R[:, :, 0] = A_inv[:, :, 0] * cc[:, None] + A_inv[:, :, 1] * sc[:, None]
+    R[:, :, 1] = A_inv[:, :, 1] * cc[:, None] - A_inv[:, :, 0] * sc[:, None]
+    R[:, :, 2] = A_inv[:, :, 2]
+    t = A_inv[:, :, 0] * ps[:, 0:1] + A_inv[:, :, 1] * ps[:, 1:2] - A_inv[:, :, 2] * ps[:, 2:3]
     return R, t
 
 
