@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import socket
 import subprocess
 import time
@@ -34,3 +35,23 @@ def rosmaster(timeout: float = 20.0):
             proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
             proc.kill()
+
+
+def launch_to_end(args, log_path, timeout: float):
+    """``roslaunch -p PORT ARGS...`` on its own master, waited until it ends by itself: (exit code, log text).
+
+    A launch still running after ``timeout`` s is killed and fails the test, naming the log.
+    """
+    port = free_port()
+    env = dict(os.environ, ROS_MASTER_URI="http://localhost:%d" % port, ROS_IP="127.0.0.1", ROS_HOSTNAME="localhost")
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(["roslaunch", "-p", str(port)] + list(args), env=env, stdout=log,
+                                stderr=subprocess.STDOUT)
+        try:
+            rc = proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            raise AssertionError("%s did not end by itself; log: %s" % (" ".join(args[:2]), log_path)) from None
+    with open(log_path) as f:
+        return rc, f.read(), env

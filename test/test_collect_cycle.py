@@ -14,35 +14,21 @@ from __future__ import annotations
 import glob
 import math
 import os
-import subprocess
 import sys
 
 import pandas
 import yaml
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from rosmaster import free_port  # noqa: E402
+from rosmaster import launch_to_end  # noqa: E402
 
 
 def test_collect_launch_cycles_scenes_until_n_pairs(tmp_path):
     from usv_docking.dataset.store import load_scene
 
-    port = free_port()
-    env = dict(os.environ, ROS_MASTER_URI="http://localhost:%d" % port, ROS_IP="127.0.0.1", ROS_HOSTNAME="localhost")
     out = tmp_path / "data"
-    log = open(tmp_path / "launch.log", "w")
-    cmd = ["roslaunch", "-p", str(port), "usv_docking", "collect.launch", "sim:=true", "seed:=5",
-           "pairs:=45", "pairs_per_scene:=20", "output_dir:=%s" % out]
-    proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
-    try:
-        rc = proc.wait(timeout=400)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-        raise AssertionError("collect.launch did not end by itself; log: %s" % (tmp_path / "launch.log")) from None
-    finally:
-        log.close()
-    text = (tmp_path / "launch.log").read_text()
+    rc, text, _env = launch_to_end(["usv_docking", "collect.launch", "sim:=true", "seed:=5", "pairs:=45",
+                                    "pairs_per_scene:=20", "output_dir:=%s" % out], tmp_path / "launch.log", 400)
     assert rc == 0, text[-3000:]
     assert "collect_cycler: done" in text, text[-3000:]
     # A normal end reads as one: no roslaunch "REQUIRED process has died", no traceback.

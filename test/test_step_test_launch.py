@@ -16,7 +16,7 @@ import subprocess
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from rosmaster import free_port  # noqa: E402
+from rosmaster import launch_to_end  # noqa: E402
 
 HOLD, COAST, SETTLE = 4.0, 3.0, 2.0
 STEPS = [[0.4, 0.0], [0.0, 0.6]]
@@ -27,23 +27,10 @@ def test_step_test_launch_records_a_manual_step_test(tmp_path):
 
     from usv_docking.msg import ThrustCommand
 
-    port = free_port()
-    env = dict(os.environ, ROS_MASTER_URI="http://localhost:%d" % port, ROS_IP="127.0.0.1", ROS_HOSTNAME="localhost")
     bag = tmp_path / "step_test.bag"
-    log = open(tmp_path / "launch.log", "w")
-    cmd = ["roslaunch", "-p", str(port), "usv_docking", "step_test.launch", "source:=sim",
-           "port:=%s" % (tmp_path / "stm32"), "bag:=%s" % bag, "hold:=%g" % HOLD, "coast:=%g" % COAST,
-           "steps:=%s" % STEPS, "realtime_factor:=2"]
-    proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
-    try:
-        rc = proc.wait(timeout=240)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-        raise AssertionError("step_test.launch did not end by itself; log: %s" % (tmp_path / "launch.log")) from None
-    finally:
-        log.close()
-    text = (tmp_path / "launch.log").read_text()
+    rc, text, env = launch_to_end(["usv_docking", "step_test.launch", "source:=sim", "port:=%s" % (tmp_path / "stm32"),
+                                   "bag:=%s" % bag, "hold:=%g" % HOLD, "coast:=%g" % COAST, "steps:=%s" % STEPS,
+                                   "realtime_factor:=2"], tmp_path / "launch.log", 240)
     assert rc == 0, text[-3000:]
     assert "step_test: done" in text and "has died" not in text and "Traceback" not in text, text[-3000:]
     assert bag.exists(), text[-3000:]
