@@ -60,24 +60,6 @@ class PnpResult(NamedTuple):
     full: np.ndarray  # (6,) x, y, heave, roll, pitch, yaw (:func:`base_T_dock`)
 
 
-def _rotations(rpy: np.ndarray) -> np.ndarray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll) for each row (roll, pitch, yaw) of (N, 3): (N, 3, 3)."""
-    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
-    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
-    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
-    R = np.empty((len(rpy), 3, 3))
-    R[:, 0, 0] = cy * cp
-    R[:, 0, 1] = cy * sp * sr - sy * cr
-    R[:, 0, 2] = cy * sp * cr + sy * sr
-    R[:, 1, 0] = sy * cp
-    R[:, 1, 1] = sy * sp * sr + cy * cr
-    R[:, 1, 2] = sy * sp * cr - cy * sr
-    R[:, 2, 0] = -sp
-    R[:, 2, 1] = cp * sr
-    R[:, 2, 2] = cp * cr
-    return R
-
-
 def _base_T_dock(ps: np.ndarray):
     """``B_T_D`` (R (N, 3, 3), t (N, 3)) for each row (x, y, heave, roll, pitch, yaw) of ``ps``.
 
@@ -113,8 +95,7 @@ def _params_from(base_T_dock: Transform3D) -> np.ndarray:
     a = math.atan2(-R[1, 2], R[2, 2])
     b = math.asin(max(-1.0, min(1.0, R[0, 2])))
     c = math.atan2(-R[0, 1], R[0, 0])
-    zero = np.zeros(1)
-    A_inv = (_rotations(np.stack([[a], zero, zero], 1)) @ _rotations(np.stack([zero, [b], zero], 1)))[0]
+    A_inv = _base_T_dock(np.array([[0.0, 0.0, 0.0, -a, -b, 0.0]]))[0][0]  # Rx(a) Ry(b)
     v = A_inv.T @ t
     return np.array([v[0], v[1], -v[2], -a, -b, c])
 
