@@ -37,12 +37,15 @@ def test_rule_counts_come_from_the_last_docking_state():
     assert rule_counts(None) == dict.fromkeys(RULE_COUNTS, 0)  # no state heard: nothing fired that we know of
 
 
-def test_trial_records_every_estimate_with_the_true_dock():
+def test_trial_records_every_estimate_with_the_true_dock(capfd):
     # A fresh process: rospy talks to one master per process (as bench-docking does it).
     with multiprocessing.get_context("spawn").Pool(1, maxtasksperchild=1) as pool:
         r = pool.apply(run_trial, (3, [5.0, 0.5, 0.2]), dict(
             estimator="oracle", timeout=60.0, realtime_factor=3.0, record_estimates=True))
     assert r["success"], outcome_record(r)
+    # A run that succeeds says nothing about a master that was not up yet.
+    out, err = capfd.readouterr()
+    assert "Unable to register with master" not in out + err
     est = r["estimates"]
     # Every estimate the filter took in was recorded (some may still be in flight at the end).
     assert len(est) >= r["accepted_estimates"] > 0

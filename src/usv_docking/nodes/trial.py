@@ -220,6 +220,7 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_esti
     os.environ.update({k: env[k] for k in ("ROS_MASTER_URI", "ROS_IP", "ROS_HOSTNAME")})
     # rospy and the messages here: only the watch needs a ROS install; the helpers above also run
     # on the boat's Python 3.8 without one (test_trial_latency).
+    import rosgraph
     import rospy
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
@@ -234,7 +235,13 @@ def _watch(env, timeout, settle, wall_limit, seed, start, estimator, record_esti
     st: Dict = {"phases": [], "contacts": [], "path": [], "trace": [], "events": [], "state": None,
                 "estimates": [], "estimate_times": [], "cycles": [], "commands": [], "docked_at": None}
     wall0 = time.monotonic()
-    while True:  # the master comes up with roslaunch
+    # The master comes up with roslaunch: wait for it quietly, so rospy does not print "Unable to
+    # register with master node ... Will keep trying" on a run that goes on to succeed.
+    while not rosgraph.is_master_online(env["ROS_MASTER_URI"]):
+        if time.monotonic() - wall0 > 60:
+            break  # init_node below then says what is wrong
+        time.sleep(0.25)
+    while True:
         try:
             rospy.init_node("docking_trial", anonymous=True, disable_signals=True)
             break
