@@ -128,7 +128,7 @@ def make_checkpoint(name: str, path: str, size: int, mc_samples: int, int8_image
     """A random-init checkpoint of backbone ``name`` (default kwargs) at ``size`` px input.
 
     ``int8_images`` > 0: calibrated for int8 on that many simulator frames
-    (:func:`usv_docking.ndpe.quantize.simulator_images`), so ndpe_node runs it in int8,
+    (:func:`usv_docking.ndpe.quantize_cli.simulator_images`), so ndpe_node runs it in int8,
     the head in ``head`` (int8 | fp32).
     """
     import torch
@@ -151,7 +151,7 @@ def make_checkpoint(name: str, path: str, size: int, mc_samples: int, int8_image
 
 def _simulator_calibration(model: Any, params: Any, n: int, head: str = "int8") -> Dict[str, Any]:
     from usv_docking.ndpe.infer import _Backbone
-    from usv_docking.ndpe.quantize import calibrate_on_simulator
+    from usv_docking.ndpe.quantize_cli import calibrate_on_simulator
 
     return calibrate_on_simulator(_Backbone(model), params, n, head=head)
 

@@ -37,7 +37,7 @@ def tiny_checkpoint(path: str) -> str:
 
 def int8_checkpoint(path: str) -> str:
     """The tiny checkpoint calibrated for int8 on a few simulator frames (what ``ndpe_quantize --sim`` does)."""
-    from usv_docking.ndpe.quantize import main
+    from usv_docking.ndpe.quantize_cli import main
 
     plain = tiny_checkpoint(path + ".fp32.pt")
     assert main([plain, "--sim", "--images", "4", "--out", path]) == 0

@@ -44,14 +44,6 @@ ALLOWED_VIOLATIONS: Dict[Tuple[str, str], str] = {
 #: The modules of one cycle (a strongly connected component), sorted -> reason. A cycle that loses
 #: a module shows as a new one: replace the entry by the smaller set.
 ALLOWED_CYCLES: Dict[Tuple[str, ...], str] = {
-    # ndpe/ is restructured by its own issue. checkpoint imports quantize's constants at module
-    # level, while quantize's calibration CLI (main, _sample_records, _images) needs checkpoint,
-    # infer, train and evaluate, imported inside the functions; infer imports quantize inside
-    # Estimator for int8 and train imports infer inside its functions. Fix: quantize's CLI in its
-    # own module, HEADS/INT8_FORMAT where checkpoint and quantize both can import them.
-    ("usv_docking.ndpe.checkpoint", "usv_docking.ndpe.evaluate", "usv_docking.ndpe.infer",
-     "usv_docking.ndpe.quantize", "usv_docking.ndpe.train"):
-        "ndpe: quantize's CLI imports checkpoint/infer/train/evaluate inside functions (ndpe's own issue)",
 }
 
 #: Modules that import first-party modules inside functions -> why. Everywhere else first-party
@@ -61,12 +53,8 @@ ALLOWED_LOCAL: Dict[str, str] = {
     "usv_docking.nodes.trial": "usv_docking.msg needs a ROS install; the trial helpers run on Python 3.8 without one",
     "usv_docking.sim.simulation": "sim.render needs cv2, only for a simulation that renders images",
     # The lead's area (pbvs/, loop/) and ndpe/ (its own issue): not moved here.
-    "usv_docking.ndpe.evaluate": "ndpe (own issue): train inside the CLI",
     "usv_docking.ndpe.fit_keypoints": "ndpe (own issue): keypoint_estimator inside the CLI",
-    "usv_docking.ndpe.infer": "ndpe (own issue): quantize for int8 only; part of the ndpe cycle",
-    "usv_docking.ndpe.quantize": "ndpe (own issue): the simulator (calibration images) and the CLI's "
-                                 "checkpoint/infer/train/evaluate; the boat's int8 path must not import sim",
-    "usv_docking.ndpe.train": "ndpe (own issue): dataset.store, dataset.torch_dataset, infer inside functions",
+    "usv_docking.ndpe.train": "ndpe (own issue): dataset.store, dataset.torch_dataset inside functions",
 }
 
 

@@ -10,6 +10,7 @@ import torch
 from test_ndpe_synth import write_synthetic_scene
 
 from usv_docking.ndpe import quantize as q
+from usv_docking.ndpe import quantize_cli as qcli
 from usv_docking.ndpe.checkpoint import LabelStats, load_checkpoint, make_checkpoint, save_checkpoint
 from usv_docking.ndpe.infer import Estimator, _Backbone
 from usv_docking.ndpe.model import build_model
@@ -156,7 +157,7 @@ def test_cli_calibrates_on_a_dataset_and_compares_on_held_out(calibrated, tmp_pa
     with open(os.path.join(scene, "images", victim), "wb") as f:
         f.write(b"not a png")
     out = str(tmp_path / "q.pt")
-    rc = q.main([plain, "--data", data, "--images", "20", "--out", out, "--eval", held])
+    rc = qcli.main([plain, "--data", data, "--images", "20", "--out", out, "--eval", held])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
     assert "skipped" in cap.err
@@ -166,19 +167,19 @@ def test_cli_calibrates_on_a_dataset_and_compares_on_held_out(calibrated, tmp_pa
     assert Estimator.load(out, mc_samples=0).precision == "int8"
     # The image it calibrated on went through the one preprocessing: same crop as the node's.
     assert crop_resize(np.zeros((48, 56), np.uint8), PARAMS).shape == PARAMS.shape
-    assert q.main([str(tmp_path / "absent.pt"), "--data", data, "--out", out]) == 2
+    assert qcli.main([str(tmp_path / "absent.pt"), "--data", data, "--out", out]) == 2
     assert "no such file" in capsys.readouterr().err
 
 
 def test_simulator_frames_calibrate_without_a_dataset(calibrated, tmp_path, capsys):
-    frames = list(q.simulator_images(3, seed=5, per_scene=2))
+    frames = list(qcli.simulator_images(3, seed=5, per_scene=2))
     assert len(frames) == 3 and all(f.shape == (800, 848) and f.dtype == np.uint8 for f in frames)
     assert all(f.std() > 5 for f in frames)  # a scene, not a blank frame
     _, _, plain, _ = calibrated
     out = str(tmp_path / "sim.pt")
-    assert q.main([plain, "--sim", "--images", "3", "--out", out]) == 0, capsys.readouterr().err
+    assert qcli.main([plain, "--sim", "--images", "3", "--out", out]) == 0, capsys.readouterr().err
     ck = load_checkpoint(out)
     assert ck["int8"]["data"] == "simulator" and ck["int8"]["images"] == 3 and ck["int8"]["head"] == "int8"
-    assert q.main([plain, "--sim", "--images", "2", "--head", "fp32", "--out", out]) == 0, capsys.readouterr().err
+    assert qcli.main([plain, "--sim", "--images", "2", "--head", "fp32", "--out", out]) == 0, capsys.readouterr().err
     assert load_checkpoint(out)["int8"]["head"] == "fp32"
     assert Estimator.load(out, mc_samples=0).head_precision == "fp32"

@@ -61,11 +61,12 @@ import torch
 import usv_docking
 from usv_docking.ndpe.model import MODELS, NDPENet, build_model, check_arch_kwargs, count_parameters
 from usv_docking.ndpe.preprocess import NdpeError, PreprocessError, PreprocessParams
-from usv_docking.ndpe.quantize import HEADS, INT8_FORMAT
 from usv_docking.ndpe.uncertainty import DEFAULT_MIN_VAR
 
 __all__ = [
     "FORMAT",
+    "HEADS",
+    "INT8_FORMAT",
     "LABEL_COLUMNS",
     "LabelStats",
     "make_checkpoint",
@@ -86,6 +87,10 @@ __all__ = [
 ]
 
 FORMAT = "usv_docking.ndpe/1"
+#: The int8 calibration ``ndpe_quantize`` stores under ``int8`` (:mod:`usv_docking.ndpe.quantize`):
+#: its format, and what the head runs in under int8 (``head``; a calibration without it: fp32).
+INT8_FORMAT = "usv_docking.ndpe.int8/1"
+HEADS = ("int8", "fp32")
 #: The regression targets, in order: the dock in base_link, x [m], y [m], yaw [rad].
 LABEL_COLUMNS = ("label_x", "label_y", "label_yaw")
 _REQUIRED = ("format", "model_id", "arch", "model_state", "labels", "preprocess")

@@ -48,6 +48,7 @@ from usv_docking.ndpe.train import (
     TrainConfig,
     add_recipe_arguments,
     dataset_fingerprint,
+    default_cache_dir,
     fit,
     load_images,
     recipe_from_args,
@@ -546,8 +547,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """``ndpe_eval``: exit 0 on success, 2 on a configuration / data / checkpoint error."""
-    from usv_docking.ndpe.train import default_cache_dir
-
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:

@@ -56,6 +56,7 @@ from usv_docking.ndpe.checkpoint import (
 )
 from usv_docking.ndpe.model import NDPENet
 from usv_docking.ndpe.preprocess import NdpeError, PreprocessParams, crop_resize, normalize
+from usv_docking.ndpe.quantize import head_of, quantized_backbone, quantized_head
 from usv_docking.ndpe.uncertainty import DEFAULT_MIN_VAR, mc_moments, wrap_angles
 
 __all__ = ["Estimate", "Estimator", "cpu_has_native_bf16", "resolve_device", "PRECISIONS"]
@@ -181,8 +182,6 @@ class Estimator:
         #: What the head runs in: ``int8`` or the precision's float type.
         self.head_precision = "bf16" if precision == "bf16" else "fp32"
         if precision == "int8":
-            from usv_docking.ndpe.quantize import head_of, quantized_backbone, quantized_head
-
             self._backbone = quantized_backbone(_Backbone(self.model), params, int8)  # validates it
             self.int8_engine = str(int8.get("engine"))
             if head_of(int8) == "int8":  # the fp32 head's weights go (the model is the Estimator's)

@@ -63,6 +63,7 @@ from usv_docking.ndpe.checkpoint import (
     plain,
     save_checkpoint,
 )
+from usv_docking.ndpe.infer import Estimator, resolve_device
 from usv_docking.ndpe.model import MODELS, NDPENet, build_model, load_pretrained
 from usv_docking.ndpe.preprocess import CROPS, NdpeError, PreprocessParams, crop_resize, normalize
 from usv_docking.ndpe.uncertainty import calibrate_cov_scale, wrap_angles
@@ -375,8 +376,6 @@ def init_distributed(device: str = "auto") -> DistInfo:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-    from usv_docking.ndpe.infer import resolve_device
-
     dev = resolve_device(device)
     if dev.type == "cuda":
         dev = torch.device("cuda", local_rank if world > 1 else (dev.index or 0))
@@ -655,8 +654,6 @@ def _calibrate(
     device: torch.device,
 ) -> Dict[str, float]:
     """MC-dropout covariance scale on the validation images (see :func:`~usv_docking.ndpe.uncertainty.calibrate_cov_scale`)."""
-    from usv_docking.ndpe.infer import Estimator
-
     if samples < 2 or len(idx) == 0:
         return {"cov_scale": 1.0, "calibration_n": 0}
     est = Estimator(
@@ -688,8 +685,6 @@ def recalibrate(path: str, cache_dir: Optional[str] = None, progress: bool = Tru
     grouping), so the images are the ones the run validated on, never its training images.
     :raises NdpeError: a missing / corrupt checkpoint, or its data no longer matching it.
     """
-    from usv_docking.ndpe.infer import resolve_device
-
     ck = load_checkpoint(path)
     tc = dict(ck.get("train_config") or {})
     known = {f.name for f in dataclasses.fields(TrainConfig)}
@@ -734,8 +729,6 @@ def fit(
     """
     config.validate()
     if dist is None:
-        from usv_docking.ndpe.infer import resolve_device
-
         dist = DistInfo(0, 1, 0, resolve_device(config.device), False)
     train_idx = np.asarray(train_idx, dtype=np.int64)
     val_idx = np.asarray(val_idx, dtype=np.int64)
