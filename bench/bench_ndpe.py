@@ -89,7 +89,7 @@ def run_estimator(path: str, frames: Dict[str, np.ndarray], limit: int = 0) -> D
         method = "direct_regression(%s)" % est.arch
         per = (time.perf_counter() - t0) / max(1, n)
     return {"estimates": outs, "method": method, "model_id": est.model_id, "offline_s_per_frame": per,
-            "tracked": tracked}
+            "tracked": tracked, "pnp": dict(est.pnp) if isinstance(est, KeypointEstimator) else None}
 
 
 def error_vs_distance(estimates: List[Any], truth: np.ndarray, visible: np.ndarray) -> Dict[str, Any]:
@@ -208,6 +208,8 @@ def main() -> int:
         s = score(r["estimates"], frames["pose"][:n], visible, conds)
         entry: Dict[str, Any] = {"method": r["method"], "model": os.path.relpath(path, _ROOT),
                                  "model_id": r["model_id"], "offline_ms_per_frame": 1e3 * r["offline_s_per_frame"]}
+        if r.get("pnp") is not None:  # its gates and covariance model (the library loop's estimator model reads them)
+            entry["pnp"] = r["pnp"]
         entry.update(s)
         if r.get("tracked") is not None:
             t = r["tracked"]

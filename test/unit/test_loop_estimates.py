@@ -74,10 +74,33 @@ def test_ndpe_model_reproduces_the_held_out_bands_it_was_fitted_to():
         assert np.percentile(lateral, 95) == pytest.approx(bands[name]["lateral_p95_m"], rel=0.35)
     far = [m.observe(rng, 0.0, Pose2D(7.0, 0.0, math.pi), BOAT) for _ in range(200)]
     far = [e for e in far if e is not None]
-    # The estimator's range term dominates far out: 3.0 (7/10)^3 = 1.03 m.
-    assert math.sqrt(far[0].covariance[0]) == pytest.approx(1.03, abs=0.05)
-    assert m.observe(rng, 0.0, Pose2D(11.0, 0.0, math.pi), BOAT) is None  # beyond max_range
+    # The estimator's range term dominates far out: a10 (7/10)^3, a10 as bench-ndpe ran the estimator.
+    a10 = json.load(open(NDPE_RESULTS))["estimators"]["keypoints"].get("pnp", {}).get("range_sigma_10m", 3.0)
+    assert m.range_sigma_10m == a10
+    assert math.sqrt(far[0].covariance[0]) == pytest.approx(math.hypot(a10 * 0.343, m.bands[2].reported_sigma), abs=0.01)
+    assert m.observe(rng, 0.0, Pose2D(12.5, 0.0, math.pi), BOAT) is None  # beyond the farthest band measured
     assert all(m.observe(rng, 0.0, Pose2D(-4.0, 0.0, 0.0), BOAT) is None for _ in range(50))  # behind
+
+
+def test_ndpe_model_answers_as_far_as_the_held_out_bands_go(tmp_path):
+    with open(NDPE_RESULTS) as f:
+        d = json.load(f)
+    kp = d["estimators"]["keypoints"]
+    kp["bands"].pop("10-12", None)
+    kp["pnp"] = {"range_sigma_10m": 2.0, "range_power": 3.0}
+    p = tmp_path / "ndpe.json"
+    p.write_text(json.dumps(d))
+    m = NdpeErrorModel.from_results(str(p))
+    assert m.range_sigma_10m == 2.0 and m.bands[-1].hi == 10.0
+    rng = np.random.RandomState(3)
+    assert all(m.observe(rng, 0.0, Pose2D(11.0, 0.0, math.pi), BOAT) is None for _ in range(50))
+    # A 10-12 m band measured: answers there, as often as it says.
+    kp["bands"]["10-12"] = dict(kp["bands"]["5-10"], answered=0.5)
+    p.write_text(json.dumps(d))
+    m = NdpeErrorModel.from_results(str(p))
+    assert m.bands[-1].hi == 12.0
+    got = sum(m.observe(rng, 0.0, Pose2D(11.0, 0.0, math.pi), BOAT) is not None for _ in range(2000))
+    assert got / 2000 == pytest.approx(0.5, abs=0.04)
 
 
 def test_ndpe_model_refuses_a_broken_results_file(tmp_path):

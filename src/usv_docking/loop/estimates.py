@@ -155,7 +155,8 @@ def _tail(core_sigma: float, p95: float, rmse: float) -> Tuple[float, float]:
 
 
 def _bands_from_results(figures: Mapping) -> List[Band]:
-    """Bands 0–3, 3–5 and 5–10 m from ndpe.json's ``estimators.keypoints.bands`` (3–5 from 0–5 less 0–3)."""
+    """Bands 0–3, 3–5, 5–10 and (where measured) 10–12 m from ndpe.json's ``estimators.keypoints.bands``
+    (3–5 from 0–5 less 0–3)."""
     b03, b05, b510 = figures["0-3"], figures["0-5"], figures["5-10"]
 
     def pooled(key):  # the 3-5 m band's RMSE from the 0-5 and 0-3 ones, by their counts
@@ -169,6 +170,9 @@ def _bands_from_results(figures: Mapping) -> List[Band]:
     rows = [(0.0, 3.0, b03, b03["answered"], b03["pos_rmse_m"], b03["yaw_rmse_deg"]),
             (3.0, 5.0, b05, answered35, pooled("pos_rmse_m"), pooled("yaw_rmse_deg")),
             (5.0, 10.0, b510, b510["answered"], b510["pos_rmse_m"], b510["yaw_rmse_deg"])]
+    b1012 = figures.get("10-12")
+    if b1012 and b1012.get("n"):  # measured out there: the model answers out there
+        rows.append((10.0, 12.0, b1012, b1012["answered"], b1012["pos_rmse_m"], b1012["yaw_rmse_deg"]))
     out = []
     for lo, hi, b, answered, rmse, yaw_rmse in rows:
         along = max(b["along_median_m"] * _MEDIAN_TO_SIGMA, 1e-3)
@@ -190,7 +194,7 @@ class NdpeErrorModel(EstimateModel):
     ``fov_deg`` of the bow. A tail draw's yaw error is the core's scaled by
     ``tail_sigma / core sigma`` (a wrong keypoint fit is wrong in both).
     Reported covariance per axis: ``reported_sigma^2 + (range_sigma_10m * (d / 10)^range_power)^2``
-    on x and y (the estimator's range term, models/ndpe.pt's pnp settings), ``reported_yaw_sigma^2`` on yaw.
+    on x and y (the estimator's range term: ndpe.json's ``pnp`` where it has one), ``reported_yaw_sigma^2`` on yaw.
     """
 
     bands: Sequence[Band] = ()
@@ -203,7 +207,7 @@ class NdpeErrorModel(EstimateModel):
 
     @classmethod
     def from_results(cls, path: str = NDPE_RESULTS, **kw) -> "NdpeErrorModel":
-        """Fitted to ``bench/results/ndpe.json`` (the keypoint estimator's held-out bands, rate and latency)."""
+        """Fitted to ``bench/results/ndpe.json`` (the keypoint estimator's held-out bands, rate, latency and range term)."""
         try:
             with open(path) as f:
                 d = json.load(f)
@@ -211,6 +215,11 @@ class NdpeErrorModel(EstimateModel):
             bands = _bands_from_results(kp["bands"])
             kw.setdefault("rate_hz", float(kp["hz"]))
             kw.setdefault("latency", float(kp["latency_ms_p50"]) / 1000.0)
+            pnp = kp.get("pnp") or {}  # the estimator's range term, as bench-ndpe ran it
+            if "range_sigma_10m" in pnp:
+                kw.setdefault("range_sigma_10m", float(pnp["range_sigma_10m"]))
+            if "range_power" in pnp:
+                kw.setdefault("range_power", float(pnp["range_power"]))
         except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError) as e:
             raise ValueError("cannot fit the NDPE error model to %s: %s: %s" % (path, type(e).__name__, e)) from e
         return cls(bands=bands, **kw)

@@ -27,8 +27,9 @@ import numpy as np
 
 __all__ = ["BANDS", "frame_errors", "score"]
 
-#: Distance bands [m] of the true dock distance.
-BANDS = {"0-3": (0.0, 3.0), "0-5": (0.0, 5.0), "5-10": (5.0, 10.0)}
+#: Distance bands [m] of the true dock distance: the issue's three, and the held-out set's farthest
+#: frames (docking starts up to 12 m out, ``loop/starts.py``), which the library loop's estimator model needs.
+BANDS = {"0-3": (0.0, 3.0), "0-5": (0.0, 5.0), "5-10": (5.0, 10.0), "10-12": (10.0, 12.0)}
 
 
 def _boat_in_dock(p: np.ndarray) -> np.ndarray:
