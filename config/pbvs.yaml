@@ -35,11 +35,12 @@ filter:
   min_sigma_position: 0.03       # [m]
   min_sigma_yaw: 0.01            # [rad] 0.6 deg
   # Gate 1: the estimate's own uncertainty (covariance of `relative`). Only what
-  # carries no information is refused: the estimator's sigma at its 10 m range is
-  # 3 m, and an honest sigma is weighed by the Kalman gain, not refused.
-  max_sigma_position: 3.5        # [m] on x or y
+  # carries no information is refused: the estimator's sigma is 3 m at 10 m and
+  # 5.2 m at 12 m, the farthest docking start (its range term, 3 m (d/10)^3), and
+  # an honest sigma is weighed by the Kalman gain, not refused.
+  max_sigma_position: 6.0        # [m] on x or y
   max_sigma_yaw: 0.35            # [rad] 20 deg
-  max_position_trace: 25.0       # [m^2] var(x) + var(y)
+  max_position_trace: 72.0       # [m^2] var(x) + var(y): both at max_sigma_position
   max_range: 15.0                # [m] NDPE trained on 3.29 +- 2.01 m; beyond this it extrapolates
   # Gate 2: chi-square test of the innovation under P + R, 3 dof.
   chi2_threshold: 11.34          # [-] 99 % (7.81: 95 %)

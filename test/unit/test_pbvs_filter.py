@@ -252,7 +252,7 @@ def test_first_estimate_mode_freezes_the_belief():
     (lambda e: e._replace(stamp=e.stamp + 5.0), "future"),
     (lambda e: e._replace(covariance=(0.01, 0.005, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.001)), "bad_covariance"),
     (lambda e: e._replace(covariance=(0.01, 0.0, 0.0, 0.0, -0.01, 0.0, 0.0, 0.0, 0.001)), "bad_covariance"),
-    (lambda e: e._replace(covariance=(16.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.001)), "uncertain"),
+    (lambda e: e._replace(covariance=(49.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.001)), "uncertain"),
     (lambda e: e._replace(covariance=(0.01, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.5)), "uncertain"),
     (lambda e: e._replace(relative=Pose2D(20.0, 0.0, 0.0)), "out_of_range"),
 ])
@@ -519,7 +519,7 @@ def test_a_clock_a_little_behind_is_no_jump():
 
 # -- far, honestly vague estimates are weighed, not refused ---------------------------------------
 
-WIDE_GATES = dict(max_sigma_position=3.5, max_sigma_yaw=0.35, max_position_trace=25.0)
+WIDE_GATES = dict(max_sigma_position=6.0, max_sigma_yaw=0.35, max_position_trace=72.0)
 
 
 def far_estimate(t, rng, sigma, dist=8.0):
@@ -529,6 +529,16 @@ def far_estimate(t, rng, sigma, dist=8.0):
     rel = Pose2D.make(rel.x + rng.normal(0, sigma), rel.y + rng.normal(0, sigma), rel.yaw + rng.normal(0, 0.02))
     cov = (sigma ** 2, 0.0, 0.0, 0.0, sigma ** 2, 0.0, 0.0, 0.0, 0.02 ** 2)
     return DockEstimate(t, rel, boat.compose(rel), cov)
+
+
+def test_the_shipped_gates_take_the_estimators_honest_sigma_from_the_farthest_start():
+    # models/ndpe.pt's range term, 3 m (d / 10 m)^3: 5.2 m at 12 m, the farthest docking start
+    # (loop/starts.py heldout). Refused, the boat there never sees the dock.
+    sigma = 3.0 * (12.0 / 10.0) ** 3
+    rng = np.random.RandomState(7)
+    f = DockFilter(FilterConfig())
+    outcomes = [f.update(i * DT, far_estimate(i * DT, rng, sigma, dist=12.0)).outcome for i in range(10)]
+    assert f.rejected_by_reason["uncertain"] == 0 and f.initialised, outcomes
 
 
 def test_far_vague_estimates_start_a_coarse_belief_at_once_with_wide_gates_and_init_chi2():

@@ -260,11 +260,11 @@ class FilterConfig:
                                       math.pi, lo_open=True)
     min_sigma_position: float = config_param(0.03, "m", "sigma floor added to x, y of every estimate", 0.0, 10.0)
     min_sigma_yaw: float = config_param(0.01, "rad", "sigma floor added to yaw of every estimate", 0.0, math.pi)
-    max_sigma_position: float = config_param(3.5, "m", "reject an estimate whose x or y sigma exceeds this", 0.0, 100.0,
+    max_sigma_position: float = config_param(6.0, "m", "reject an estimate whose x or y sigma exceeds this", 0.0, 100.0,
                                        lo_open=True)
     max_sigma_yaw: float = config_param(0.35, "rad", "reject an estimate whose yaw sigma exceeds this (20 deg)", 0.0,
                                   2 * math.pi, lo_open=True)
-    max_position_trace: float = config_param(25.0, "m^2", "reject an estimate whose var(x) + var(y) exceeds this", 0.0,
+    max_position_trace: float = config_param(72.0, "m^2", "reject an estimate whose var(x) + var(y) exceeds this", 0.0,
                                        1e4, lo_open=True)
     max_range: float = config_param(15.0, "m", "reject an estimate placing the dock further than this from the boat",
                               0.0, 1e3, lo_open=True)
