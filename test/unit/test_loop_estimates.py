@@ -55,7 +55,8 @@ def test_oracle_field_of_view_and_range_are_honoured():
 
 def test_ndpe_model_reproduces_the_held_out_bands_it_was_fitted_to():
     with open(NDPE_RESULTS) as f:
-        bands = json.load(f)["estimators"]["keypoints"]["bands"]
+        kp = json.load(f)["estimators"]["keypoints"]
+    bands = kp["bands"]
     m = NdpeErrorModel.from_results()
     rng = np.random.RandomState(2)
     for name, (lo, hi) in (("0-3", (1.0, 3.0)), ("5-10", (5.0, 10.0))):
@@ -75,7 +76,7 @@ def test_ndpe_model_reproduces_the_held_out_bands_it_was_fitted_to():
     far = [m.observe(rng, 0.0, Pose2D(7.0, 0.0, math.pi), BOAT) for _ in range(200)]
     far = [e for e in far if e is not None]
     # The estimator's range term dominates far out: a10 (7/10)^3, a10 as bench-ndpe ran the estimator.
-    a10 = json.load(open(NDPE_RESULTS))["estimators"]["keypoints"].get("pnp", {}).get("range_sigma_10m", 3.0)
+    a10 = kp.get("pnp", {}).get("range_sigma_10m", 3.0)
     assert m.range_sigma_10m == a10
     assert math.sqrt(far[0].covariance[0]) == pytest.approx(math.hypot(a10 * 0.343, m.bands[2].reported_sigma), abs=0.01)
     assert m.observe(rng, 0.0, Pose2D(12.5, 0.0, math.pi), BOAT) is None  # beyond the farthest band measured
