@@ -88,7 +88,7 @@ def test_ndpe_model_answers_as_far_as_the_held_out_bands_go(tmp_path):
         d = json.load(f)
     kp = d["estimators"]["keypoints"]
     kp["bands"].pop("10-12", None)
-    kp["pnp"] = {"range_sigma_10m": 2.0, "range_power": 3.0}
+    kp["pnp"] = {"range_sigma_10m": 2.0}
     p = tmp_path / "ndpe.json"
     p.write_text(json.dumps(d))
     m = NdpeErrorModel.from_results(str(p))

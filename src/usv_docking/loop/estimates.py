@@ -218,8 +218,6 @@ class NdpeErrorModel(EstimateModel):
             pnp = kp.get("pnp") or {}  # the estimator's range term, as bench-ndpe ran it
             if "range_sigma_10m" in pnp:
                 kw.setdefault("range_sigma_10m", float(pnp["range_sigma_10m"]))
-            if "range_power" in pnp:
-                kw.setdefault("range_power", float(pnp["range_power"]))
         except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError) as e:
             raise ValueError("cannot fit the NDPE error model to %s: %s: %s" % (path, type(e).__name__, e)) from e
         return cls(bands=bands, **kw)
